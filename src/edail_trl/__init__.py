@@ -1,0 +1,1 @@
+"""EDAIL as TorchRL components."""
