@@ -1,1 +1,12 @@
 """EDAIL as TorchRL components."""
+
+# core (issue 2): discriminators, rewards, transforms, objectives
+from edail_trl.discriminators import (  # noqa: E402
+    DiffAILDiscriminator,
+    DiffusionDiscriminator,
+    MLPLogitDiscriminator,
+    normalize_observation,
+)
+from edail_trl.objectives import DiscriminatorLoss, exploratory_threshold  # noqa: E402
+from edail_trl.rewards import airl_reward, asymmetric_reward, gail_reward, log_d_reward  # noqa: E402
+from edail_trl.transforms import AsymmetricReward, ExploratorySplit  # noqa: E402

@@ -1,0 +1,317 @@
+"""Discriminators: TensorDict modules that read a state-action pair and write its logit.
+
+Every discriminator reads ``in_keys = [observation_key, action_key]`` (defaults ``"observation"``,
+``"action"``; nested keys allowed), concatenates them in that order and writes ``"disc_logit"``
+``[*B, 1]``. ``D = sigmoid(disc_logit)`` everywhere, with expert = 1.
+
+* :class:`DiffusionDiscriminator` -- DRAIL / EDAIL: ``disc_logit = L_diff(c-) - L_diff(c+)`` (Eq. 6).
+* :class:`DiffAILDiscriminator` -- DiffAIL: ``D = exp(-L_diff)``, unconditional.
+* :class:`MLPLogitDiscriminator` -- GAIL: an MLP on ``concat(s, a)``.
+
+Observation normalisation is shared with the policy, never done here:
+
+* the recipe's ``VecNormV2(in_keys=["observation"])`` normalises ``observation`` in the env, so collected
+  batches (agent pairs) hold normalised observations;
+* expert batches are normalised with the same live statistics, without updating them, by
+  :func:`normalize_observation` ``(expert_td, vecnorm)`` each time they are sampled (the reference does the
+  same with ``obsfilt(state, update=False)``);
+* exploratory pairs are stored already normalised (with the statistics at collection time) and are not
+  re-normalised later, as in the reference.
+
+Actions are never normalised (the raw, unclipped Gaussian sample, as the reference).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+
+from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_bar
+from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser
+
+__all__ = [
+    "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator",
+    "drail_logit", "diffail_logit", "normalize_observation",
+]
+
+
+def drail_logit(loss_expert: torch.Tensor, loss_agent: torch.Tensor) -> torch.Tensor:
+    """Logit of DRAIL's discriminator, paper Eq. (6).
+
+    ``D = exp(-L+) / (exp(-L+) + exp(-L-)) = sigmoid(L- - L+)``, so the logit is ``L- - L+``, where
+    ``L+ = L_diff(s, a, c+)`` (expert label) and ``L- = L_diff(s, a, c-)`` (agent label).
+
+    Examples:
+        >>> drail_logit(torch.tensor([0.2]), torch.tensor([0.5]))
+        tensor([0.3000])
+    """
+    return loss_agent - loss_expert
+
+
+def diffail_logit(loss: torch.Tensor) -> torch.Tensor:
+    """Logit of DiffAIL's ``D = exp(-L)`` (``L >= 0``), computed without forming ``D``.
+
+    ``log D - log(1 - D) = -L - log(1 - exp(-L)) = -log(expm1(L))``. For ``L > 1`` we use
+    ``log(expm1(L)) = L + log1p(-exp(-L))`` (no overflow); ``L`` is clamped below at the smallest normal
+    float, so ``L -> 0`` gives a large finite logit (~87 in float32) instead of ``+inf``. Both branches get
+    safe inputs so the gradient has no NaN.
+
+    Examples:
+        >>> diffail_logit(torch.tensor([0.0, 0.5, 100.0])).tolist()  # doctest: +ELLIPSIS
+        [87.33..., 0.4327..., -100.0]
+    """
+    loss = loss.clamp_min(torch.finfo(loss.dtype).tiny)
+    big = loss > 1.0
+    small_in = torch.where(big, torch.ones_like(loss), loss)
+    big_in = torch.where(big, loss, torch.ones_like(loss))
+    log_expm1 = torch.where(big, big_in + torch.log1p(-torch.exp(-big_in)), torch.log(torch.expm1(small_in)))
+    return -log_expm1
+
+
+class _PairDiscriminator(TensorDictModuleBase):
+    """Reads ``(observation, action)``, writes a logit. Subclasses implement :meth:`logit`."""
+
+    def __init__(self, obs_dim: int, act_dim: int, observation_key: NestedKey, action_key: NestedKey,
+                 out_key: NestedKey) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.in_keys = [observation_key, action_key]
+        self.out_keys = [out_key]
+
+    def pair(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Returns ``concat(observation, action)`` ``[*B, obs_dim + act_dim]`` from ``tensordict``."""
+        parts = []
+        for key in self.in_keys:
+            value = tensordict.get(key, None)
+            if value is None:
+                raise KeyError(
+                    f"{type(self).__name__}: key {key!r} not found in the tensordict "
+                    f"(keys: {list(tensordict.keys(True, True))})."
+                )
+            parts.append(value)
+        x = torch.cat(parts, dim=-1)
+        if x.shape[-1] != self.obs_dim + self.act_dim:
+            raise ValueError(
+                f"{type(self).__name__}: expected obs_dim + act_dim = {self.obs_dim} + {self.act_dim} features, "
+                f"got {x.shape[-1]} from keys {self.in_keys}."
+            )
+        return x.to(next(self.parameters()).dtype)
+
+    def logit(self, x: torch.Tensor) -> torch.Tensor:
+        """Logit ``[*B, 1]`` of concatenated pairs ``x`` ``[*B, obs_dim + act_dim]``."""
+        raise NotImplementedError
+
+    @dispatch(auto_batch_size=False)
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes ``out_keys[0]`` (the logit) into ``tensordict`` and returns it."""
+        tensordict.set(self.out_keys[0], self.logit(self.pair(tensordict)))
+        return tensordict
+
+
+class DiffusionDiscriminator(_PairDiscriminator):
+    """DRAIL / EDAIL conditional-diffusion discriminator.
+
+    ``disc_logit = L_diff(s, a, c-) - L_diff(s, a, c+)`` (Eq. 6, :func:`drail_logit`), with cosine schedule
+    ``T = 1000``. Each class branch is a separate call with its own ``(t, eps)`` draw, as in the reference, so
+    ``D`` is a noisy estimate; ``num_samples = K`` averages each branch over ``K`` draws.
+
+    Args:
+        obs_dim: observation size.
+        act_dim: action size.
+
+    Keyword Args:
+        hidden: hidden width of the denoiser. Default 1024.
+        depth: hidden layers computed by the denoiser (Table I "5" -> 3, HandRotate "3" -> 1; see
+            :class:`~edail_trl.nets.ConditionalDenoiser`). Default 3.
+        label_dim: size of the label vector. Default 10.
+        num_timesteps: diffusion steps ``T``. Default 1000.
+        num_samples: ``(t, eps)`` draws averaged per branch. Default 1 (reference).
+        antithetic: antithetic timesteps (DRAIL) instead of independent ones (EDAIL). Default False.
+        observation_key, action_key: input keys. Defaults ``"observation"``, ``"action"``.
+        out_key: output key. Default ``"disc_logit"``.
+
+    Attributes:
+        denoiser: the :class:`~edail_trl.nets.ConditionalDenoiser` (a separate ``nn.Module``).
+        generator: optional ``torch.Generator`` used for the ``(t, eps)`` draws (None = global RNG).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> disc = DiffusionDiscriminator(3, 2, hidden=32, depth=2)
+        >>> td = TensorDict(observation=torch.randn(8, 3), action=torch.randn(8, 2), batch_size=[8])
+        >>> disc(td)["disc_logit"].shape
+        torch.Size([8, 1])
+        >>> disc(observation=torch.randn(4, 3), action=torch.randn(4, 2)).shape  # keyword call -> tensor
+        torch.Size([4, 1])
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, *, hidden: int = 1024, depth: int = 3, label_dim: int = 10,
+        num_timesteps: int = 1000, num_samples: int = 1, antithetic: bool = False,
+        observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+        out_key: NestedKey = "disc_logit",
+    ) -> None:
+        super().__init__(obs_dim, act_dim, observation_key, action_key, out_key)
+        self.denoiser = ConditionalDenoiser(
+            obs_dim + act_dim, hidden=hidden, depth=depth, label_dim=label_dim, num_timesteps=num_timesteps
+        )
+        self.register_buffer("alpha_bar", cosine_alpha_bar(num_timesteps), persistent=False)
+        self.num_samples, self.antithetic = num_samples, antithetic
+        self.generator: torch.Generator | None = None
+
+    def diffusion_losses(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(L+, L-)``, each ``[*B, 1]``: the denoising losses with the expert and the agent label."""
+        kwargs = dict(num_samples=self.num_samples, antithetic=self.antithetic, generator=self.generator)
+        loss_expert = denoising_loss(self.denoiser, x, 1.0, self.alpha_bar, **kwargs)
+        loss_agent = denoising_loss(self.denoiser, x, 0.0, self.alpha_bar, **kwargs)
+        return loss_expert, loss_agent
+
+    def logit(self, x: torch.Tensor) -> torch.Tensor:
+        return drail_logit(*self.diffusion_losses(x))
+
+
+class DiffAILDiscriminator(_PairDiscriminator):
+    """DiffAIL unconditional-diffusion discriminator: ``D = exp(-L_diff(s, a))``.
+
+    Linear schedule with ``T = 10`` (1e-4 to 0.02). The logit ``log D - log(1 - D)`` is computed from ``L`` by
+    :func:`diffail_logit`. ``D`` at reward time is the same one-sample (or ``K``-sample) estimate as at
+    training time; DiffAIL's code instead averages the per-element ``exp`` over all ``T`` steps for the reward.
+    The input order is ``[observation, action]`` (DiffAIL concatenates ``[action, obs]``; for an MLP this is a
+    permutation of the first layer).
+
+    Args:
+        obs_dim: observation size.
+        act_dim: action size.
+
+    Keyword Args:
+        hidden: hidden width. Default 256.
+        depth: hidden layers. Default 3.
+        num_timesteps, beta_start, beta_end: linear schedule. Defaults 10, 1e-4, 0.02.
+        num_samples: ``(t, eps)`` draws averaged. Default 1.
+        antithetic: antithetic timesteps. Default False.
+        observation_key, action_key, out_key: keys, as :class:`DiffusionDiscriminator`.
+
+    Examples:
+        >>> disc = DiffAILDiscriminator(3, 2, hidden=16)
+        >>> disc(observation=torch.randn(4, 3), action=torch.randn(4, 2)).shape
+        torch.Size([4, 1])
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, *, hidden: int = 256, depth: int = 3, num_timesteps: int = 10,
+        beta_start: float = 1e-4, beta_end: float = 0.02, num_samples: int = 1, antithetic: bool = False,
+        observation_key: NestedKey = "observation", action_key: NestedKey = "action",
+        out_key: NestedKey = "disc_logit",
+    ) -> None:
+        super().__init__(obs_dim, act_dim, observation_key, action_key, out_key)
+        self.denoiser = UnconditionalDenoiser(obs_dim + act_dim, hidden=hidden, depth=depth)
+        self.register_buffer(
+            "alpha_bar", linear_alpha_bar(num_timesteps, beta_start, beta_end), persistent=False
+        )
+        self.num_samples, self.antithetic = num_samples, antithetic
+        self.generator: torch.Generator | None = None
+
+    def logit(self, x: torch.Tensor) -> torch.Tensor:
+        loss = denoising_loss(
+            self.denoiser, x, None, self.alpha_bar,
+            num_samples=self.num_samples, antithetic=self.antithetic, generator=self.generator,
+        )
+        return diffail_logit(loss)
+
+
+class MLPLogitDiscriminator(_PairDiscriminator):
+    """GAIL discriminator: ``disc_logit = MLP(concat(s, a))``.
+
+    Args:
+        obs_dim: observation size.
+        act_dim: action size.
+
+    Keyword Args:
+        hidden: hidden width. Default 256.
+        depth: hidden layers (0 = linear). Default 2.
+        activation: activation class. Default :class:`torch.nn.Tanh`.
+        observation_key, action_key, out_key: keys, as :class:`DiffusionDiscriminator`.
+
+    Examples:
+        >>> disc = MLPLogitDiscriminator(3, 2, hidden=16)
+        >>> disc(observation=torch.randn(4, 3), action=torch.randn(4, 2)).shape
+        torch.Size([4, 1])
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, *, hidden: int = 256, depth: int = 2,
+        activation: type[nn.Module] = nn.Tanh, observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action", out_key: NestedKey = "disc_logit",
+    ) -> None:
+        super().__init__(obs_dim, act_dim, observation_key, action_key, out_key)
+        self.net = MLP(obs_dim + act_dim, 1, hidden=hidden, depth=depth, activation=activation)
+
+    def logit(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def normalize_observation(
+    tensordict: TensorDictBase, vecnorm: nn.Module, *, clip: float | None = None
+) -> TensorDictBase:
+    """Normalises expert data with a live ``VecNormV2``'s statistics, without updating them.
+
+    For every ``(in_key, out_key)`` of ``vecnorm`` whose ``in_key`` is in ``tensordict`` (at the root and/or
+    under ``"next"``), writes ``(x - vecnorm.loc[in_key]) / vecnorm.scale[in_key]`` (optionally clipped to
+    ``[-clip, clip]``, to mirror a ``ClipTransform`` placed after the ``VecNormV2``) to ``out_key``. Returns a
+    shallow copy; ``tensordict`` itself is not modified.
+
+    Args:
+        tensordict: expert data, e.g. a batch with ``observation`` and ``("next", "observation")``.
+        vecnorm: the env's ``VecNormV2`` (stateful), already initialised by a reset / step.
+
+    Keyword Args:
+        clip: optional symmetric clip of the normalised values.
+
+    .. note:: Build the env's normaliser with ``VecNormV2(..., reduce_batch_dims=True)``. Without it a batched
+        env keeps one set of statistics *per env* (``loc`` of shape ``[n_envs, obs_dim]``), which neither
+        matches the reference (one shared running mean/std) nor defines how to normalise expert data.
+
+    Raises:
+        RuntimeError: the ``VecNormV2`` has no statistics yet.
+        ValueError: the statistics are per env (``reduce_batch_dims=False`` on a batched env).
+        KeyError: none of ``vecnorm.in_keys`` is in ``tensordict``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import VecNormV2
+        >>> vn = VecNormV2(in_keys=["observation"], decay=0.99, reduce_batch_dims=True)
+        >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[1.0], [3.0]]), batch_size=[2]))
+        >>> expert = TensorDict(observation=torch.tensor([[2.0]]), batch_size=[1])
+        >>> out = normalize_observation(expert, vn)
+        >>> torch.allclose(out["observation"], (2.0 - vn.loc["observation"]) / vn.scale["observation"])
+        True
+    """
+    if not bool(getattr(vecnorm, "initialized", True)):
+        raise RuntimeError(
+            "normalize_observation: the VecNormV2 has no statistics yet; reset/step the env once first."
+        )
+    loc, scale = vecnorm.loc, vecnorm.scale
+    if loc.batch_size:
+        raise ValueError(
+            f"normalize_observation: the VecNormV2 keeps per-env statistics (batch {tuple(loc.batch_size)}); "
+            "build it with reduce_batch_dims=True so that one set of statistics is shared by all envs."
+        )
+    out = tensordict.copy()
+    found = False
+    for in_key, out_key in zip(vecnorm.in_keys, vecnorm.out_keys):
+        for src, dst in ((in_key, out_key), (unravel_key(("next", in_key)), unravel_key(("next", out_key)))):
+            value = tensordict.get(src, None)
+            if value is None:
+                continue
+            found = True
+            normed = (value - loc.get(in_key).to(value)) / scale.get(in_key).to(value)
+            if clip is not None:
+                normed = normed.clamp(-clip, clip)
+            out.set(dst, normed)
+    if not found:
+        raise KeyError(
+            f"normalize_observation: none of the VecNormV2 keys {vecnorm.in_keys} is in the tensordict "
+            f"(keys: {list(tensordict.keys(True, True))})."
+        )
+    return out
