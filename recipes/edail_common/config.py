@@ -1,0 +1,156 @@
+"""The training configuration: one dataclass, a short note per field, presets, and a CLI parser.
+
+Every recipe (``recipes/edail_<task>.py``) is a :class:`Config` with its task's Table I values and a call to
+:func:`edail_common.loop.train`. Any field can be overridden on the command line (``--field-name value``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, get_type_hints
+
+METHODS = ("edail",)
+LOGGERS = ("wandb", "csv", "none")
+
+
+def _f(default: Any, note: str, **kw: Any) -> Any:
+    return field(default=default, metadata={"help": note, **kw})
+
+
+@dataclass
+class Config:
+    # --- experiment -------------------------------------------------------------------------------------
+    task: str = _f("fetchpush", "task name, see edail_trl.envs.TASKS")
+    method: str = _f("edail", "which composition of components to train", choices=METHODS)
+    seed: int = _f(0, "seeds torch, the demo subset and the envs (env i gets seed + i)")
+    total_frames: int = _f(5_000_000, "environment steps to train for (Table I 'Env Steps')")
+    preset: str | None = _f(None, "named override set applied before the CLI overrides ('smoke')")
+    # --- data -------------------------------------------------------------------------------------------
+    demos: str | None = _f(None, "path of a demonstration .npz; default: the task's shipped dataset")
+    demo_fraction: float = _f(0.01, "fraction of the demonstration pairs used (paper: 0.01 or 0.1)")
+    # --- collection -------------------------------------------------------------------------------------
+    num_envs: int = _f(8, "parallel training envs (reference: 32); frames_per_batch is split across them")
+    frames_per_batch: int = _f(4096, "frames per PPO iteration (reference: 32 envs x 128 steps)")
+    # --- discriminator (DRAIL diffusion classifier) -----------------------------------------------------
+    disc_hidden: int = _f(1024, "width of the denoiser MLP (Table I 'D Hidden Dim')")
+    disc_depth: int = _f(3, "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see docs/concepts.md)")
+    disc_lr: float = _f(1e-3, "Adam learning rate of the discriminator (Table I 'D LR')")
+    disc_batch_size: int = _f(128, "expert, exploratory and agent minibatch size (Table I 'Batch Size')")
+    disc_epochs: int = _f(1, "passes over the expert minibatches per iteration (reference n-drail-epochs)")
+    disc_num_samples: int = _f(1, "(t, eps) draws averaged per diffusion loss (reference: 1)")
+    disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
+    disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
+    # --- EDAIL -------------------------------------------------------------------------------------------
+    bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
+    exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
+    explore_capacity: int = _f(4096, "FIFO capacity of the exploratory buffer (reference: 1024)")
+    tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
+    negatives: str = _f("below_tau", "agent pairs used as negatives: 'below_tau' (paper) or 'all' (code)",
+                        choices=("below_tau", "all"))
+    reward_norm: bool = _f(True, "divide the IL reward by the std of its discounted return (reference)")
+    # --- PPO ---------------------------------------------------------------------------------------------
+    ppo_hidden: int = _f(256, "width of the 2-hidden-layer tanh actor and critic (Table I 'PPO Hidden Dim')")
+    ppo_lr: float = _f(1e-4, "Adam learning rate of actor and critic, decayed linearly to 0")
+    ppo_epochs: int = _f(10, "PPO epochs per iteration")
+    ppo_minibatches: int = _f(32, "minibatches per PPO epoch")
+    clip_epsilon: float = _f(0.2, "PPO ratio clip (also the value clip)")
+    entropy_coeff: float = _f(1e-3, "entropy bonus coefficient")
+    gamma: float = _f(0.99, "discount")
+    gae_lambda: float = _f(0.95, "GAE lambda")
+    max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
+    log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
+    # --- evaluation, logging, checkpoints ----------------------------------------------------------------
+    eval_interval: int = _f(100_000, "frames between evaluations (0: only at the end)")
+    eval_episodes: int = _f(20, "episodes per evaluation (one per eval env)")
+    eval_deterministic: bool = _f(False, "evaluate the mean action (reference: stochastic policy)")
+    checkpoint_interval: int = _f(500_000, "frames between checkpoints (always one at the end)")
+    logger: str = _f("wandb", "wandb (offline unless logged in), csv or none", choices=LOGGERS)
+    wandb_project: str = _f("edail_trl", "W&B project")
+    output_dir: str = _f("runs", "runs are written to <output_dir>/<run_name>/")
+    run_name: str | None = _f(None, "default: <method>_<task>_<fraction>_s<seed>")
+    resume: str | None = _f(None, "checkpoint file to continue from (its config is the base; flags override)")
+    keep_checkpoints: bool = _f(False, "also keep checkpoint_<frames>.pt at every checkpoint, not just the last")
+    threads: int = _f(1, "torch threads (tiny nets: 1 is fastest)")
+    progress: bool = _f(True, "show a progress bar")
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` with a one-line message for out-of-range values."""
+        if not math.isfinite(self.bias):
+            raise ValueError(f"bias must be finite, got {self.bias}")
+        if not 0.0 < self.demo_fraction <= 1.0:
+            raise ValueError(f"demo_fraction must be in (0, 1], got {self.demo_fraction}")
+        if not 0.0 <= self.tau_min <= 1.0:
+            raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
+        for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
+                     "disc_batch_size", "disc_epochs", "disc_num_samples", "explore_capacity",
+                     "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                             f"num_envs ({self.num_envs})")
+        for f in fields(self):
+            choices = f.metadata.get("choices")
+            if choices and getattr(self, f.name) not in choices:
+                raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got {getattr(self, f.name)!r}")
+
+    @property
+    def name(self) -> str:
+        return self.run_name or f"{self.method}_{self.task}_{self.demo_fraction:g}_s{self.seed}"
+
+
+# Presets are override dicts applied on top of a recipe's config.
+PRESETS: dict[str, dict[str, Any]] = {
+    # One iteration of every phase, in well under a minute on 2 CPU cores.
+    "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
+                  ppo_epochs=2, ppo_minibatches=4, eval_interval=512, eval_episodes=2,
+                  checkpoint_interval=512, disc_batch_size=32, explore_capacity=256),
+}
+
+
+def apply_preset(cfg: Config, preset: str | None) -> Config:
+    if preset is None:
+        return cfg
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+    return dataclasses.replace(cfg, preset=preset, **PRESETS[preset])
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
+
+
+def parse_args(base: Config, argv: list[str] | None = None) -> Config:
+    """Override ``base`` from the command line: ``--preset smoke --seed 3 --total-frames 2e6``.
+
+    Precedence: recipe defaults (or, with ``--resume``, the checkpoint's config) < preset < explicit flags.
+    """
+    hints = get_type_hints(Config)
+    parser = argparse.ArgumentParser(description=f"EDAIL recipe for task {base.task!r}")
+    for f in fields(Config):
+        kind = hints[f.name]
+        conv: Any = str
+        if kind is bool:
+            conv = _parse_bool
+        elif kind is int:
+            conv = lambda s: int(float(s))  # noqa: E731  accepts 2e6
+        elif kind is float:
+            conv = float
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=conv, default=None,
+                            help=f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})")
+    args = vars(parser.parse_args(argv))
+    if args["resume"]:  # continue the checkpointed run with its own configuration
+        from .run_io import load_checkpoint
+        base = Config(**load_checkpoint(args["resume"])["config"])
+    cfg = apply_preset(base, args.pop("preset"))
+    overrides = {k: v for k, v in args.items() if v is not None}
+    return dataclasses.replace(cfg, **overrides)

@@ -1,0 +1,253 @@
+"""The EDAIL training loop (Algorithm 1 in the reference code's order), shared by every recipe.
+
+One iteration, top to bottom:
+  1. collect ``frames_per_batch`` frames with the current policy (observations normalised by VecNormV2);
+  2. update the discriminator: positives = expert batch (+ exploratory batch), negatives = agent pairs (Eq. 5);
+  3. tau = clip(mean D(expert), tau_min, 1) (Eq. 4);
+  4. evaluate D once on the batch with the updated discriminator; that logit feeds both the split
+     (exploratory pairs -> FIFO buffer, Eq. 3) and the reward (Eq. 8, written to ("next", "reward"));
+  5. PPO update (stock GAE + ClipPPOLoss) on that reward;
+  6. log, evaluate, checkpoint.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv, VecNormV2
+
+from edail_trl.data import load_demos, subset_demos, validate_demos
+from edail_trl.discriminators import DiffusionDiscriminator, normalize_observation
+from edail_trl.envs import make_env
+from edail_trl.objectives import DiscriminatorLoss
+from edail_trl.policies import make_actor_critic
+from edail_trl.ppo import PPOUpdater
+from edail_trl.transforms import AsymmetricReward, ExploratorySplit
+
+from .config import Config
+from .evaluation import evaluate
+from .run_io import MetricsRecord, load_checkpoint, log_metrics, make_logger, save_checkpoint
+
+OBS, ACT = "observation", "action"
+ENV_SEED_STRIDE = 7919  # envs are reseeded at each checkpoint boundary k with seed + k * stride
+
+
+def episode_stats(batch: TensorDictBase) -> dict[str, float]:
+    """Success, env return and length of the training episodes that ended in this batch."""
+    done = batch["next", "done"]
+    if not done.any():
+        return {}
+    return {"train/success_rate": batch["next", "success"][done].float().mean().item(),
+            "train/episode_return": batch["next", "episode_reward"][done].mean().item(),
+            "train/episode_length": batch["next", "step_count"][done].float().mean().item(),
+            "train/episodes": float(done.sum().item())}
+
+
+def expert_batches(num_pairs: int, batch_size: int) -> list[torch.Tensor]:
+    """Index batches over the expert set for one epoch: shuffled, ``drop_last`` like the reference.
+
+    With fewer pairs than ``batch_size`` (HandRotate 1 %: 100 < 128, which crashes the reference) one
+    batch is drawn with replacement instead.
+    """
+    if num_pairs < batch_size:
+        return [torch.randint(num_pairs, (batch_size,))]
+    perm = torch.randperm(num_pairs)
+    return list(perm[: num_pairs // batch_size * batch_size].split(batch_size))
+
+
+def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.optim.Optimizer,
+                         expert: TensorDictBase, agent: TensorDictBase, split: ExploratorySplit,
+                         vecnorm: VecNormV2) -> dict[str, float]:
+    """Reference schedule: ``disc_epochs`` passes of zip(expert batches, exploratory batches, agent batches)."""
+    bs = cfg.disc_batch_size
+    metrics: list[TensorDictBase] = []
+    for _ in range(cfg.disc_epochs):
+        agent_perm = torch.randperm(agent.numel())
+        for k, exp_idx in enumerate(expert_batches(expert.numel(), bs)):
+            agent_idx = agent_perm[k * bs:(k + 1) * bs]
+            if agent_idx.numel() < bs:
+                break
+            pairs = {"expert": normalize_observation(expert[exp_idx], vecnorm),
+                     "agent": agent[agent_idx]}
+            if cfg.exploratory and len(split) >= bs:  # used as soon as the buffer holds one batch
+                pairs["exploratory"] = split.sample(bs)
+            loss_in = TensorDict(pairs, batch_size=[])
+            loss_in["tau"] = torch.tensor(split.tau)
+            out = loss_fn(loss_in)
+            loss = sum(v for k_, v in out.items() if k_.startswith("loss_"))
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            metrics.append(out.detach().exclude(*[k_ for k_ in out.keys() if k_.startswith("loss_")])
+                           .set("loss", loss.detach()))
+    stacked = torch.stack(metrics)
+    result = {f"disc/{k}": v.float().nanmean().item() for k, v in stacked.items()}
+    result["disc/steps"] = float(len(metrics))
+    split.update_tau(stacked["d_expert"].float().mean())  # Eq. 4, from the D of this update's expert batches
+    return result
+
+
+def train(cfg: Config) -> dict[str, float]:
+    """Train with ``cfg``; returns the last evaluation's metrics."""
+    run_dir = Path(cfg.output_dir) / cfg.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+
+    # --- seeding ---------------------------------------------------------------------------------------
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+
+    # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
+    vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
+    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed), vecnorm)
+    eval_vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
+    eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000),
+                              eval_vecnorm)
+    obs_dim = train_env.observation_spec[OBS].shape[-1]
+    act_dim = train_env.action_spec.shape[-1]
+
+    # --- demonstrations (raw observations; normalised with the live stats each time they are drawn) ----
+    demos_all = load_demos(cfg.demos or cfg.task)
+    validate_demos(demos_all, train_env)
+    expert = subset_demos(demos_all, cfg.demo_fraction, seed=cfg.seed).select(OBS, ACT)
+
+    # --- components ----------------------------------------------------------------------------------
+    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                      action_spec=train_env.action_spec)
+    disc = DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
+                                  num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)
+    disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
+    disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
+    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
+    reward = AsymmetricReward(bias=cfg.bias, normalize_returns=cfg.reward_norm, gamma=cfg.gamma)
+    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
+    ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
+                     clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
+                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations)
+    stateful = {"actor": actor, "critic": critic, "ppo": ppo, "disc": disc, "disc_optim": disc_optim,
+                "split": split, "reward": reward}
+
+    frames, iteration = 0, 0
+    collector = Collector(train_env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
+                          auto_register_policy_transforms=False)
+    if ckpt is not None:
+        for key, obj in stateful.items():
+            obj.load_state_dict(ckpt[key])
+        vecnorm.load_state_dict(ckpt["vecnorm"])
+        frames, iteration = ckpt["frames"], ckpt["iteration"]
+    # Envs restart at every checkpoint boundary with a seed derived from it, so a resumed run collects
+    # exactly what the uninterrupted run collects (see docs/recipes.md).
+    boundary = frames // cfg.checkpoint_interval if cfg.checkpoint_interval else 0
+    collector.set_seed(cfg.seed + boundary * ENV_SEED_STRIDE)
+    collector.reset()
+    if ckpt is not None:
+        torch.set_rng_state(ckpt["rng"])
+
+    logger = make_logger(cfg.logger, run_dir, cfg.name, cfg.wandb_project, dataclasses.asdict(cfg))
+    record = MetricsRecord(run_dir / "metrics.jsonl", resume_frames=frames if ckpt else None)
+    bar = _progress(cfg, frames)
+    last_eval: dict[str, float] = {}
+    last_eval_frames = -1
+    next_eval = (frames // cfg.eval_interval + 1) * cfg.eval_interval if cfg.eval_interval else None
+
+    def checkpoint(path: Path) -> None:
+        state = {key: obj.state_dict() for key, obj in stateful.items()}
+        state.update(vecnorm=vecnorm.state_dict(), frames=frames, iteration=iteration,
+                     rng=torch.get_rng_state(), config=dataclasses.asdict(cfg))
+        save_checkpoint(path, state)
+
+    def run_eval() -> dict[str, float]:
+        eval_vecnorm.load_state_dict(vecnorm.state_dict())
+        eval_vecnorm.freeze()
+        # Evaluation depends only on (seed, frames, policy): it must not shift the training RNG stream, and a
+        # resumed run must evaluate exactly as the uninterrupted one.
+        eval_env.set_seed(cfg.seed + 10_000 + frames)
+        with torch.random.fork_rng():
+            torch.manual_seed(cfg.seed + frames)
+            result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
+        return {f"eval/{k}": v for k, v in result.items()}
+
+    try:
+        collector_iter = iter(collector)
+        while frames < cfg.total_frames:
+            # 1. collect
+            t0 = time.perf_counter()
+            batch = next(collector_iter)
+            frames += batch.numel()
+            iteration += 1
+            t1 = time.perf_counter()
+            # 2-3. discriminator update, tau
+            metrics = update_discriminator(cfg, disc_loss, disc_optim, expert, batch.reshape(-1).select(OBS, ACT),
+                                           split, vecnorm)
+            t2 = time.perf_counter()
+            # 4. D once per pair -> split and reward
+            with torch.no_grad():
+                disc(batch)
+                if cfg.exploratory:
+                    split(batch)
+                reward(batch)
+            t3 = time.perf_counter()
+            # 5. PPO
+            metrics.update({f"ppo/{k}": v for k, v in ppo.update(batch).items()})
+            t4 = time.perf_counter()
+            # 6. log / eval / checkpoint
+            d = torch.sigmoid(batch["disc_logit"])
+            metrics.update(episode_stats(batch))
+            metrics.update({"disc/tau": split.tau, "disc/buffer_size": float(len(split)),
+                            "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
+                            if cfg.exploratory else 0.0,
+                            "disc/d_batch": d.mean().item(),
+                            "reward/mean": batch["next", "reward"].mean().item(),
+                            "reward/std": batch["next", "reward"].std().item(),
+                            "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0,
+                            "time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3})
+            if next_eval is not None and frames >= next_eval:
+                last_eval, last_eval_frames = run_eval(), frames
+                metrics.update(last_eval)
+                next_eval += cfg.eval_interval
+            log_metrics(logger, record, metrics, frames)
+            if cfg.checkpoint_interval and frames // cfg.checkpoint_interval > boundary:
+                boundary = frames // cfg.checkpoint_interval
+                checkpoint(run_dir / "checkpoint.pt")
+                if cfg.keep_checkpoints:
+                    checkpoint(run_dir / f"checkpoint_{frames}.pt")
+                collector.set_seed(cfg.seed + boundary * ENV_SEED_STRIDE)
+                collector.reset()
+            _advance(bar, batch.numel(), metrics, last_eval)
+        if last_eval_frames != frames:  # always end with an evaluation of the final policy
+            last_eval = run_eval()
+            log_metrics(logger, record, last_eval, frames)
+        checkpoint(run_dir / "final.pt")
+    finally:
+        if bar is not None:
+            bar.close()
+        collector.shutdown()
+        eval_env.close()
+        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+            logger.experiment.finish()
+    return last_eval
+
+
+def _progress(cfg: Config, frames: int) -> Any:
+    if not cfg.progress:
+        return None
+    from tqdm.auto import tqdm
+    return tqdm(total=cfg.total_frames, initial=frames, unit="frame", dynamic_ncols=True, desc=cfg.name)
+
+
+def _advance(bar: Any, n: int, metrics: dict[str, float], last_eval: dict[str, float]) -> None:
+    if bar is None:
+        return
+    post = {"fps": f"{metrics['time/fps']:.0f}"}
+    if "eval/success_rate" in last_eval:
+        post["eval_success"] = f"{last_eval['eval/success_rate']:.2f}"
+        post["eval_return"] = f"{last_eval['eval/return']:.1f}"
+    bar.set_postfix(post, refresh=False)
+    bar.update(n)

@@ -1,0 +1,92 @@
+"""Where a run writes: the torchrl logger (W&B offline by default), a metrics.jsonl record, checkpoints."""
+from __future__ import annotations
+
+import json
+import netrc
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.record.loggers import Logger, get_logger
+
+
+def wandb_mode() -> str:
+    """``online`` only if the user configured an account; otherwise ``offline`` (upload later: wandb sync)."""
+    if os.environ.get("WANDB_MODE"):
+        return os.environ["WANDB_MODE"]
+    if os.environ.get("WANDB_API_KEY"):
+        return "online"
+    try:
+        if netrc.netrc().authenticators("api.wandb.ai"):
+            return "online"
+    except (FileNotFoundError, netrc.NetrcParseError, OSError):
+        pass
+    return "offline"
+
+
+def make_logger(kind: str, run_dir: Path, name: str, project: str, config: dict[str, Any]) -> Logger | None:
+    """A torchrl logger: ``wandb`` (offline unless logged in), ``csv`` or ``none``."""
+    if kind == "none":
+        return None
+    if kind == "csv":
+        return get_logger("csv", logger_name=str(run_dir), experiment_name="csv")
+    os.environ.setdefault("WANDB_SILENT", "true")
+    logger = get_logger("wandb", logger_name=str(run_dir), experiment_name=name,
+                        wandb_kwargs={"project": project, "mode": wandb_mode(), "config": config,
+                                      "dir": str(run_dir), "group": config.get("task")})
+    return logger
+
+
+class MetricsRecord:
+    """Appends one JSON line per logging step to ``metrics.jsonl``: the run's own, format-free record.
+
+    The plot and results commands read it, whatever logger the run used; a resumed run truncates it to the
+    checkpoint's frame count so the file never holds a step twice.
+    """
+
+    def __init__(self, path: Path, resume_frames: int | None = None) -> None:
+        self.path = path
+        if resume_frames is not None and path.exists():
+            kept = [line for line in path.read_text().splitlines()
+                    if line and json.loads(line)["frames"] <= resume_frames]
+            path.write_text("".join(line + "\n" for line in kept))
+        elif path.exists():
+            path.unlink()
+
+    def write(self, frames: int, metrics: dict[str, float]) -> None:
+        with self.path.open("a") as fh:
+            fh.write(json.dumps({"frames": frames, **metrics}) + "\n")
+
+
+def log_metrics(logger: Logger | None, record: MetricsRecord, metrics: dict[str, Any], frames: int) -> None:
+    clean = {k: float(v) for k, v in metrics.items()}
+    record.write(frames, clean)
+    if logger is not None:
+        logger.log_metrics(clean, step=frames)
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write atomically: a temporary file in the same folder, then ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load with ``weights_only=True``: a checkpoint can never execute code."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # corrupt or unsafe file: one line, no deep traceback
+        raise ValueError(f"cannot load checkpoint {path}: {type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''}") from None

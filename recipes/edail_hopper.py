@@ -1,0 +1,15 @@
+"""EDAIL on Hopper-v5: ``python recipes/edail_hopper.py``.
+
+Table I / reference Hopper config: discriminator 1024 wide (3 hidden layers computed), lr 1e-4, b = 3,
+reward normalised by the discounted-return std; PPO 64 wide, 4 epochs, entropy 1e-3; 5e6 frames.
+"""
+from edail_common import Config, parse_args, train
+
+CONFIG = Config(
+    task="hopper", total_frames=5_000_000, demo_fraction=0.01,
+    disc_hidden=1024, disc_depth=3, disc_lr=1e-4, bias=3.0, reward_norm=True,
+    ppo_hidden=64, ppo_epochs=4, entropy_coeff=1e-3,
+)
+
+if __name__ == "__main__":
+    train(parse_args(CONFIG))

@@ -1,0 +1,15 @@
+"""EDAIL on Maze2D (PointMaze Medium, DRAIL protocol): ``python recipes/edail_maze2d.py``.
+
+Table I / reference Maze config: discriminator 128 wide (3 hidden layers computed), lr 1e-3, 5 discriminator
+epochs, b = 0.4, no reward normalisation; PPO 64 wide, 5 epochs, entropy 1e-4; 1e7 frames.
+"""
+from edail_common import Config, parse_args, train
+
+CONFIG = Config(
+    task="maze2d", total_frames=10_000_000, demo_fraction=0.01,
+    disc_hidden=128, disc_depth=3, disc_lr=1e-3, disc_epochs=5, bias=0.4, reward_norm=False,
+    ppo_hidden=64, ppo_epochs=5, entropy_coeff=1e-4,
+)
+
+if __name__ == "__main__":
+    train(parse_args(CONFIG))

@@ -1,0 +1,76 @@
+"""Fig. 3-style learning curves (mean +- std over seeds) from one or more runs' ``metrics.jsonl``.
+
+    python recipes/plot_curves.py runs/edail_fetchpush_0.01_s* --metric eval/success_rate --out curve.png
+
+Runs are grouped by their name without the ``_s<seed>`` suffix; each group is one line with a band.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, values) of ``metric`` in ``run_dir/metrics.jsonl``; rows without it are skipped."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+    rows = [r for r in rows if metric in r]
+    if not rows:
+        raise ValueError(f"{run_dir}/metrics.jsonl has no {metric!r} entries")
+    return np.array([r["frames"] for r in rows], float), np.array([r[metric] for r in rows], float)
+
+
+def group_name(run_dir: Path) -> str:
+    return re.sub(r"_s\d+$", "", run_dir.name)
+
+
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100) -> tuple[np.ndarray, ...]:
+    """Mean and std over seeds on a common frame grid (up to the shortest run), by linear interpolation."""
+    end = min(f[-1] for f, _ in curves)
+    start = max(f[0] for f, _ in curves)
+    grid = np.linspace(start, end, points) if end > start else np.array([end])
+    values = np.stack([np.interp(grid, f, v) for f, v in curves])
+    return grid, values.mean(0), values.std(0)
+
+
+def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list] = defaultdict(list)
+    for run in run_dirs:
+        groups[group_name(run)].append(read_curve(run, metric))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, curves in sorted(groups.items()):
+        grid, mean, std = aggregate(curves)
+        ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+        ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(metric)
+    ax.set_title(title or metric)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path, help="run directories holding metrics.jsonl")
+    parser.add_argument("--metric", default="eval/success_rate")
+    parser.add_argument("--out", type=Path, default=Path("curve.png"))
+    parser.add_argument("--title", default=None)
+    args = parser.parse_args(argv)
+    plot(args.runs, args.metric, args.out, args.title)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

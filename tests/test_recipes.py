@@ -1,0 +1,92 @@
+"""Smoke runs of every recipe, the W&B-offline default, checkpoints, exact resume and CPU determinism."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from edail_common import Config, parse_args, train  # noqa: E402
+from edail_common.config import apply_preset  # noqa: E402
+
+
+def rows(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+
+
+def strip_timing(records: list[dict]) -> list[dict]:
+    """Drop wall-clock metrics; NaN (an empty set's mean) becomes a string so that == compares it."""
+    return [{k: "nan" if v != v else v for k, v in r.items() if not k.startswith("time/")} for r in records]
+
+
+def smoke(tmp_path: Path, **overrides) -> Config:
+    base = apply_preset(Config(task="fetchpush"), "smoke")
+    return dataclasses.replace(base, output_dir=str(tmp_path), logger="none", progress=False, **overrides)
+
+
+def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB")}
+    env["HOME"] = str(tmp_path)  # no ~/.netrc: the W&B run must go offline by itself
+    out = subprocess.run([sys.executable, "recipes/edail_fetchpush.py", "--preset", "smoke",
+                          "--output-dir", str(tmp_path / "runs"), "--progress", "false"],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / "runs" / "edail_fetchpush_0.01_s0"
+    assert (run / "final.pt").is_file() and (run / "checkpoint.pt").is_file()
+    offline = list((run / "wandb").glob("offline-run-*"))
+    assert offline and list(offline[0].glob("*.wandb")), "expected an offline W&B run"
+    records = rows(run)
+    assert any("eval/success_rate" in r for r in records)
+    for key in ("disc/loss", "disc/tau", "disc/buffer_size", "disc/exploratory_fraction", "reward/mean",
+                "reward/std", "time/fps", "ppo/loss_objective", "disc/accuracy_expert"):
+        assert key in records[0], key
+
+
+@pytest.mark.parametrize("recipe", ["edail_maze2d", "edail_hopper", "edail_walker"])
+def test_other_recipes_smoke(tmp_path: Path, recipe: str) -> None:
+    module = __import__(recipe)
+    cfg = parse_args(module.CONFIG, ["--preset", "smoke", "--output-dir", str(tmp_path), "--logger", "csv",
+                                     "--progress", "false"])
+    result = train(cfg)
+    assert set(result) >= {"eval/success_rate", "eval/return", "eval/episode_length"}
+    assert (tmp_path / cfg.name / "final.pt").is_file()
+
+
+def test_resume_continues_exactly(tmp_path: Path) -> None:
+    full = smoke(tmp_path / "full", total_frames=2048, checkpoint_interval=1024, keep_checkpoints=True)
+    train(full)
+    reference = strip_timing(rows(tmp_path / "full" / full.name))
+    ckpt = tmp_path / "full" / full.name / "checkpoint_1024.pt"
+    resumed_cfg = parse_args(Config(), ["--resume", str(ckpt), "--output-dir", str(tmp_path / "resumed")])
+    assert resumed_cfg.total_frames == 2048 and resumed_cfg.seed == full.seed
+    train(resumed_cfg)
+    resumed = strip_timing(rows(tmp_path / "resumed" / full.name))
+    after = [r for r in reference if r["frames"] > 1024]
+    assert [r for r in resumed if r["frames"] > 1024] == after and after
+
+
+def test_same_seed_same_metrics(tmp_path: Path) -> None:
+    a, b = smoke(tmp_path / "a"), smoke(tmp_path / "b")
+    train(a)
+    train(b)
+    assert strip_timing(rows(tmp_path / "a" / a.name)) == strip_timing(rows(tmp_path / "b" / b.name))
+
+
+def test_config_errors_name_the_field() -> None:
+    with pytest.raises(ValueError, match="demo_fraction must be in \\(0, 1\\]"):
+        Config(demo_fraction=0.0)
+    with pytest.raises(ValueError, match="bias must be finite"):
+        Config(bias=float("inf"))
+    with pytest.raises(ValueError, match="tau_min must be in \\[0, 1\\]"):
+        Config(tau_min=1.5)
+    with pytest.raises(ValueError, match="unknown preset 'fast'; valid presets: smoke"):
+        parse_args(Config(), ["--preset", "fast"])
+    with pytest.raises(ValueError, match="num_envs must be positive"):
+        Config(num_envs=0)
