@@ -1,0 +1,219 @@
+"""FetchPush tasks: the DRAIL protocol (``fetchpush``) and the standard ``FetchPush-v4`` (``fetchpush-v4``).
+
+``fetchpush`` re-creates goal_prox/DRAIL's ``FetchPushEnvCustom-v0`` (``goal_prox/envs/fetch/custom_push.py``
+plus the ``BlockGripperActionWrapper``, ``GoalCheckerWrapper`` and ``EasyObsFetchWrapper`` of
+``goal_prox/envs/goal_check.py``) on gymnasium-robotics' MuJoCo Fetch push model:
+
+- block at gripper_xy + (0, +0.10) + U(x ±0.05·nr, y [0, 0.04·nr]); goal at gripper_xy + (0, −0.10)
+  + U(x ±0.05·nr, y [−0.04·nr, 0]) on the table (4×4 holdout grid, full coverage by default);
+- 3-d action (the gripper command is appended as 0, the gripper is blocked anyway);
+- 16-d observation: the first 13 entries of the Fetch observation (grip pos, object pos, object − grip,
+  finger qpos ×2, object euler x/y) + desired goal;
+- ``terminated`` at the first step with ‖object − goal‖ < 0.05, ``truncated`` at 60 steps;
+- dense reward −‖object − goal‖ (DRAIL's default; imitation learning ignores it).
+
+``fetchpush-v4`` is gymnasium-robotics' ``FetchPush-v4`` (goal anywhere within ±0.15 m, 50 steps, never
+terminates, sparse reward) flattened to 28-d = observation (25) + desired goal (3); its ``success`` is
+sticky. The achieved goal is not appended: it equals the object position, entries 3:6.
+
+Example:
+    >>> from edail_trl.envs.fetch_push import make_gym_env
+    >>> env = make_gym_env()
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, obs.dtype, env.action_space.shape, bool(info["success"][0])
+    ((16,), dtype('float32'), (3,), False)
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
+
+from edail_trl.envs._wrappers import StickySuccess, register_once, register_robotics, uniform_noise
+
+DRAIL_ID = "edail/FetchPushDRAIL-v0"
+V4_ID = "edail/FetchPushFlat-v4"
+DRAIL_MAX_STEPS = 60
+V4_MAX_STEPS = 50
+
+# goal_prox custom_push.py constants
+_OFFSET = 0.10
+_X_NOISE = 0.05
+_Y_NOISE = 0.02
+
+
+class HoldoutSampler:
+    """Port of goal_prox's ``OldHoldoutSampler``: a ``n_bins × n_bins`` grid over ``[low, high]``.
+
+    With ``coverage = 1`` (DRAIL's default) every cell can be drawn, i.e. the sample is uniform on the box;
+    a smaller coverage restricts the y-cells of each x-row (the holdout experiments).
+    """
+
+    def __init__(self, low: tuple[float, float], high: tuple[float, float], n_bins: int = 4) -> None:
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self.n_bins = n_bins
+        self.step = (self.high - self.low) / n_bins
+
+    def sample(self, coverage: float, rng: np.random.Generator) -> np.ndarray:
+        count = int(self.n_bins * coverage)
+        rows = list(combinations(range(self.n_bins), count))
+        x_idx = int(rng.integers(self.n_bins))
+        y_idx = int(rng.choice(rows[x_idx % len(rows)]))
+        lo = self.low + self.step * np.array([x_idx, y_idx])
+        return rng.uniform(lo, lo + self.step)
+
+
+class DRAILFetchPushEnv(MujocoFetchPushEnv):
+    """gymnasium-robotics Fetch push with goal_prox's ``FetchPushEnvCustom`` object/goal distribution.
+
+    Args:
+        noise_ratio: scales the object box (goal_prox ``--noise-ratio``; configs use 1.0–2.0).
+        goal_noise_ratio: scales the goal box (goal_prox ``--goal-noise-ratio``); ``None`` = ``noise_ratio``.
+        coverage: fraction of the holdout grid's cells in use (1.0 = all).
+        init_noise: U(±init_noise) added to the block's initial xy and to the gripper's initial xyz.
+        reward_type: ``"dense"`` (DRAIL) or ``"sparse"``.
+    """
+
+    def __init__(
+        self,
+        *,
+        noise_ratio: float = 1.0,
+        goal_noise_ratio: float | None = None,
+        coverage: float = 1.0,
+        init_noise: float = 0.0,
+        reward_type: str = "dense",
+    ) -> None:
+        gnr = noise_ratio if goal_noise_ratio is None else goal_noise_ratio
+        self.coverage = coverage
+        self.init_noise = float(init_noise)
+        self.obj_sampler = HoldoutSampler(
+            (-noise_ratio * _X_NOISE, 0.0), (noise_ratio * _X_NOISE, noise_ratio * _Y_NOISE * 2)
+        )
+        self.goal_sampler = HoldoutSampler((-gnr * _X_NOISE, -gnr * _Y_NOISE * 2), (gnr * _X_NOISE, 0.0))
+        super().__init__(reward_type=reward_type)
+
+    def _reset_sim(self) -> bool:
+        mj, utils = self._mujoco, self._utils
+        mj.mj_resetData(self.model, self.data)
+        self.data.time = self.initial_time
+        self.data.qpos[:] = np.copy(self.initial_qpos)
+        self.data.qvel[:] = np.copy(self.initial_qvel)
+        if self.init_noise > 0.0:
+            self._perturb_gripper()
+        object_xpos = self.initial_gripper_xpos[:2] + np.array([0.0, _OFFSET])
+        object_xpos = object_xpos + self.obj_sampler.sample(self.coverage, self.np_random)
+        object_xpos = object_xpos + uniform_noise(self.np_random, self.init_noise, 2)
+        object_qpos = utils.get_joint_qpos(self.model, self.data, "object0:joint")
+        object_qpos[:2] = object_xpos
+        utils.set_joint_qpos(self.model, self.data, "object0:joint", object_qpos)
+        mj.mj_forward(self.model, self.data)
+        return True
+
+    def _perturb_gripper(self) -> None:
+        # Move the mocap target and let the weld pull the arm there: perturbing arm joint angles directly
+        # would also tilt the gripper, which the fixed-orientation mocap then fights during the episode.
+        mj, utils = self._mujoco, self._utils
+        mj.mj_forward(self.model, self.data)
+        utils.reset_mocap2body_xpos(self.model, self.data)
+        self.data.mocap_pos[0] += uniform_noise(self.np_random, self.init_noise, 3)
+        for _ in range(10):
+            mj.mj_step(self.model, self.data, nstep=self.n_substeps)
+            self._step_callback()
+        self.data.qvel[:] = 0.0
+
+    def _sample_goal(self) -> np.ndarray:
+        goal = self.initial_gripper_xpos[:3] + np.array([0.0, -_OFFSET, 0.0])
+        goal[:2] += self.goal_sampler.sample(self.coverage, self.np_random)
+        goal[2] = self.height_offset
+        return goal.copy()
+
+
+class V4FetchPushEnv(MujocoFetchPushEnv):
+    """Stock ``FetchPush-v4`` with optional uniform noise on the block's and gripper's initial positions."""
+
+    def __init__(self, *, init_noise: float = 0.0, reward_type: str = "sparse") -> None:
+        self.init_noise = float(init_noise)
+        super().__init__(reward_type=reward_type)
+
+    def _reset_sim(self) -> bool:
+        ok = super()._reset_sim()
+        if self.init_noise > 0.0:
+            DRAILFetchPushEnv._perturb_gripper(self)  # same mechanics, no DRAIL sampling
+            qpos = self._utils.get_joint_qpos(self.model, self.data, "object0:joint")
+            qpos[:2] += uniform_noise(self.np_random, self.init_noise, 2)
+            self._utils.set_joint_qpos(self.model, self.data, "object0:joint", qpos)
+            self._mujoco.mj_forward(self.model, self.data)
+        return ok
+
+
+def _flat_drail(obs: dict) -> np.ndarray:
+    # goal_prox EasyObsFetchWrapper: obs(25)+goal(3) -> [:-15] keeps the first 13 Fetch entries, + goal.
+    return np.concatenate([obs["observation"][:13], obs["desired_goal"]]).astype(np.float32)
+
+
+def _flat_v4(obs: dict) -> np.ndarray:
+    return np.concatenate([obs["observation"], obs["desired_goal"]]).astype(np.float32)
+
+
+def _append_gripper(action: np.ndarray) -> np.ndarray:
+    # goal_prox BlockGripperActionWrapper appends a 0 gripper command; the gripper is blocked anyway.
+    out = np.zeros(4, dtype=np.float64)
+    out[:3] = action
+    return out
+
+
+def _drail_entry(
+    *,
+    init_noise: float = 0.0,
+    end_on_success: bool = True,
+    noise_ratio: float = 1.0,
+    goal_noise_ratio: float | None = None,
+    coverage: float = 1.0,
+    reward_type: str = "dense",
+) -> gym.Env:
+    base = DRAILFetchPushEnv(
+        noise_ratio=noise_ratio,
+        goal_noise_ratio=goal_noise_ratio,
+        coverage=coverage,
+        init_noise=init_noise,
+        reward_type=reward_type,
+    )
+    return StickySuccess(
+        base,
+        flatten=_flat_drail,
+        obs_dim=16,
+        success_key="is_success",
+        end_on_success=end_on_success,
+        action_fn=_append_gripper,
+        action_space=gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32),
+    )
+
+
+def _v4_entry(*, init_noise: float = 0.0, end_on_success: bool = False, reward_type: str = "sparse") -> gym.Env:
+    base = V4FetchPushEnv(init_noise=init_noise, reward_type=reward_type)
+    return StickySuccess(
+        base, flatten=_flat_v4, obs_dim=28, success_key="is_success", end_on_success=end_on_success
+    )
+
+
+register_once(DRAIL_ID, f"{__name__}:_drail_entry", DRAIL_MAX_STEPS)
+register_once(V4_ID, f"{__name__}:_v4_entry", V4_MAX_STEPS)
+
+
+def make_gym_env(*, init_noise: float = 0.0, variant: str = "drail", **options) -> gym.Env:
+    """The FetchPush task as a gymnasium env (time limit included).
+
+    Args:
+        init_noise: uniform noise on the block's initial xy and the gripper's initial xyz (metres).
+        variant: ``"drail"`` (task ``fetchpush``) or ``"v4"`` (task ``fetchpush-v4``).
+        **options: ``max_episode_steps``, ``end_on_success``, ``reward_type``; for ``"drail"`` also
+            ``noise_ratio``, ``goal_noise_ratio``, ``coverage``.
+    """
+    register_robotics()
+    if variant not in ("drail", "v4"):
+        raise ValueError(f"variant must be 'drail' or 'v4', got {variant!r}")
+    return gym.make(DRAIL_ID if variant == "drail" else V4_ID, init_noise=init_noise, **options)

@@ -1,0 +1,149 @@
+"""Task envs: specs, keys, success / terminated / truncated, batching, registry errors."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from edail_trl.envs import TASKS, make_env, make_gym_env
+from edail_trl.experts import as_policy, make_expert
+
+torch.set_num_threads(1)
+
+OBS_ACT = {
+    "fetchpush": (16, 3),
+    "fetchpush-v4": (28, 4),
+    "maze2d": (6, 2),
+    "hopper": (11, 3),
+    "walker": (17, 6),
+}
+OTHER = {"handrotate": "edail_trl.envs.hand_rotate", "antreach": "edail_trl.envs.ant_reach"}
+
+
+def _skip_missing(task: str) -> None:
+    if task in OTHER and importlib.util.find_spec(OTHER[task]) is None:
+        pytest.skip(f"{OTHER[task]} not written yet")
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_specs_and_keys(task):
+    _skip_missing(task)
+    env = make_env(task, seed=0)
+    try:
+        check_env_specs(env)
+        td = env.rollout(5)
+        for key in (
+            "observation",
+            "action",
+            "step_count",
+            ("next", "reward"),
+            ("next", "success"),
+            ("next", "episode_reward"),
+            ("next", "terminated"),
+            ("next", "truncated"),
+        ):
+            assert key in td.keys(True), key
+        assert td["observation"].dtype == torch.float32
+        assert td["next", "success"].dtype == torch.bool
+        assert td["next", "success"].shape == (5, 1)
+        if task in OBS_ACT:
+            assert (td["observation"].shape[-1], td["action"].shape[-1]) == OBS_ACT[task]
+    finally:
+        env.close()
+
+
+def test_unknown_task_lists_valid_names():
+    with pytest.raises(ValueError, match="unknown task 'pushh'") as err:
+        make_env("pushh")
+    for name in TASKS:
+        assert name in str(err.value)
+
+
+def test_batched_shapes():
+    env = make_env("maze2d", num_envs=4, seed=0)
+    try:
+        check_env_specs(env)
+        td = env.rollout(6)
+        assert td.batch_size == (4, 6)
+        assert td["next", "success"].shape == (4, 6, 1)
+        assert td["observation"].shape == (4, 6, 6)
+        assert td["next", "episode_reward"].shape == (4, 6, 1)
+    finally:
+        env.close()
+
+
+def test_fetchpush_success_terminates():
+    env = make_env("fetchpush", seed=3)
+    try:
+        td = env.rollout(60, as_policy(make_expert("fetchpush", "closed-loop")))
+        last = td[-1]
+        assert bool(last["next", "success"]) and bool(last["next", "terminated"])
+        assert not bool(last["next", "truncated"])
+        assert not td["next", "success"][:-1].any()  # first success ends the episode
+        assert td.shape[0] < 60
+    finally:
+        env.close()
+
+
+def test_fetchpush_time_limit_truncates():
+    env = make_env("fetchpush", seed=0)
+    try:
+        zero = lambda td: td.set("action", torch.zeros(3))  # noqa: E731 - the block never moves
+        td = env.rollout(100, zero)
+        assert td.shape[0] == 60
+        assert bool(td[-1]["next", "truncated"]) and not td["next", "terminated"].any()
+        assert not td["next", "success"].any()
+    finally:
+        env.close()
+
+
+def test_fetchpush_v4_success_is_sticky_and_never_terminates():
+    env = make_env("fetchpush-v4", seed=0)
+    try:
+        td = env.rollout(60, as_policy(make_expert("fetchpush-v4")))
+        succ = td["next", "success"].squeeze(-1)
+        assert td.shape[0] == 50 and bool(td[-1]["next", "truncated"])
+        assert not td["next", "terminated"].any()
+        first = int(succ.int().argmax())
+        assert succ[first:].all() and not succ[:first].any()
+    finally:
+        env.close()
+
+
+def test_hopper_falls_is_terminated():
+    env = make_env("hopper", seed=0)
+    try:
+        td = env.rollout(1000)
+        assert td.shape[0] < 1000
+        assert bool(td[-1]["next", "terminated"]) and not bool(td[-1]["next", "truncated"])
+        assert not td["next", "success"].any()
+    finally:
+        env.close()
+
+
+def test_vector_env_partial_resets():
+    """Sub-envs finish at different steps: terminal obs stay real, resets are fresh, success is read."""
+    env = make_env("maze2d", num_envs=3, seed=1)
+    try:
+        td = env.rollout(300, as_policy(make_expert("maze2d")), break_when_any_done=False)
+    finally:
+        env.close()
+    done = td["next", "done"].squeeze(-1)
+    assert done.sum() >= 3
+    assert torch.isfinite(td["next", "observation"]).all()
+    cont = ~done[:, :-1]
+    assert torch.equal(td["next", "observation"][:, :-1][cont], td["observation"][:, 1:][cont])
+    after = done[:, :-1]
+    assert (td["step_count"][:, 1:][after] == 0).all()
+    assert torch.equal(td["next", "terminated"], td["next", "success"])
+
+
+def test_init_noise_perturbs_initial_state():
+    for task, idx in (("fetchpush", slice(0, 6)), ("maze2d", slice(0, 2)), ("walker", slice(0, 5))):
+        clean = make_gym_env(task).reset(seed=5)[0]
+        noisy = make_gym_env(task, init_noise=0.05).reset(seed=5)[0]
+        delta = abs(noisy[idx] - clean[idx]).max()
+        assert 1e-4 < delta < 0.2, (task, delta)
