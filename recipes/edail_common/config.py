@@ -132,7 +132,8 @@ def _parse_bool(text: str) -> bool:
 def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     """Override ``base`` from the command line: ``--preset smoke --seed 3 --total-frames 2e6``.
 
-    Precedence: recipe defaults (or, with ``--resume``, the checkpoint's config) < preset < explicit flags.
+    Precedence: recipe defaults < preset < explicit flags. With ``--resume`` the checkpoint's own config
+    (which already holds its preset) replaces the first two; explicit flags still override.
     """
     hints = get_type_hints(Config)
     parser = argparse.ArgumentParser(description=f"EDAIL recipe for task {base.task!r}")
@@ -148,9 +149,11 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
         parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=conv, default=None,
                             help=f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})")
     args = vars(parser.parse_args(argv))
-    if args["resume"]:  # continue the checkpointed run with its own configuration
+    preset = args.pop("preset")
+    if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
         from .run_io import load_checkpoint
-        base = Config(**load_checkpoint(args["resume"])["config"])
-    cfg = apply_preset(base, args.pop("preset"))
+        cfg = Config(**load_checkpoint(args["resume"])["config"])
+    else:
+        cfg = apply_preset(base, preset)
     overrides = {k: v for k, v in args.items() if v is not None}
     return dataclasses.replace(cfg, **overrides)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -174,9 +176,10 @@ def train(cfg: Config) -> dict[str, float]:
             result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
         return {f"eval/{k}": v for k, v in result.items()}
 
+    stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
     try:
         collector_iter = iter(collector)
-        while frames < cfg.total_frames:
+        while frames < cfg.total_frames and not stop.requested:
             # 1. collect
             t0 = time.perf_counter()
             batch = next(collector_iter)
@@ -197,6 +200,11 @@ def train(cfg: Config) -> dict[str, float]:
             # 5. PPO
             metrics.update({f"ppo/{k}": v for k, v in ppo.update(batch).items()})
             t4 = time.perf_counter()
+            bad = [k for k, v in metrics.items() if k.startswith(("disc/loss", "ppo/loss")) and not math.isfinite(v)]
+            if bad:  # stop before a broken state can overwrite checkpoint.pt
+                checkpoint(run_dir / "nonfinite.pt")
+                raise FloatingPointError(f"non-finite {', '.join(bad)} at {frames} frames; state saved to "
+                                         f"{run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
             # 6. log / eval / checkpoint
             d = torch.sigmoid(batch["disc_logit"])
             metrics.update(episode_stats(batch))
@@ -221,11 +229,16 @@ def train(cfg: Config) -> dict[str, float]:
                 collector.set_seed(cfg.seed + boundary * ENV_SEED_STRIDE)
                 collector.reset()
             _advance(bar, batch.numel(), metrics, last_eval)
+        if stop.requested:
+            checkpoint(run_dir / "checkpoint.pt")
+            print(f"interrupted at {frames} frames; resume with --resume {run_dir / 'checkpoint.pt'}")
+            return last_eval
         if last_eval_frames != frames:  # always end with an evaluation of the final policy
             last_eval = run_eval()
             log_metrics(logger, record, last_eval, frames)
         checkpoint(run_dir / "final.pt")
     finally:
+        stop.restore()
         if bar is not None:
             bar.close()
         collector.shutdown()
@@ -233,6 +246,28 @@ def train(cfg: Config) -> dict[str, float]:
         if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
             logger.experiment.finish()
     return last_eval
+
+
+class GracefulStop:
+    """First SIGINT/SIGTERM asks the loop to stop after the current iteration; a second one interrupts."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: leave the default handlers
+                pass
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 def _progress(cfg: Config, frames: int) -> Any:

@@ -1,0 +1,132 @@
+"""The methods of the paper's comparison, each a composition of library components (docs/methods.md).
+
+``METHODS[name]`` is a :class:`MethodSpec`: which discriminator, whether exploratory positives are used,
+which reward map, the bias, the negatives and the trainer. The loop reads the spec; it never branches on the
+method's name. :func:`apply_method` writes the spec's forced values into the config (so ``config.json`` records
+what actually ran) and :func:`build_discriminator` builds the discriminator.
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass
+    ... class Cfg:  # the fields of edail_common.config.Config that the methods read
+    ...     method: str = "drail"; bias: float = 0.4; exploratory: bool = True; negatives: str = "below_tau"
+    ...     disc_hidden: int = 64; disc_depth: int = 3; disc_num_samples: int = 1; disc_antithetic: bool = False
+    >>> cfg = apply_method(Cfg())
+    >>> cfg.bias, cfg.exploratory, cfg.negatives
+    (0.0, False, 'all')
+    >>> type(build_discriminator(METHODS[cfg.method], cfg, 6, 2)).__name__
+    'DiffusionDiscriminator'
+    >>> type(build_discriminator(METHODS["gail"], cfg, 6, 2)).__name__
+    'MLPLogitDiscriminator'
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from torch import nn
+
+from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
+
+__all__ = ["MethodSpec", "METHODS", "apply_method", "build_discriminator",
+           "GAIL_HIDDEN", "GAIL_DEPTH", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
+
+# GAIL: the DRAIL code's GAIL discriminator (rlf GailDiscrim: --discrim-num-unit 64, --discrim-depth 4 = an
+# injection layer + 4 tanh layers, i.e. 5 hidden tanh layers of 64), which the EDAIL fork ships unchanged.
+GAIL_HIDDEN, GAIL_DEPTH = 64, 5
+# DiffAIL: its own denoiser (ML-Group-SDU/DiffAIL model.py: 3 Mish layers, 256 wide for Hopper), T = 10 linear.
+DIFFAIL_HIDDEN, DIFFAIL_DEPTH, DIFFAIL_TIMESTEPS = 256, 3, 10
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """Which components a method composes.
+
+    Attributes:
+        discriminator: ``"diffusion"`` (DRAIL/EDAIL conditional denoiser, Eq. 6), ``"diffail"`` (unconditional
+            denoiser, ``D = exp(-L)``), ``"mlp"`` (GAIL) or None (no discriminator: BC).
+        exploratory: exploratory positives ``D >= tau`` (Eq. 3-5).
+        reward_map: ``"asymmetric"`` (``logit + b``, Eq. 8) or ``"gail"`` (``-log(1 - D)``), the
+            ``AsymmetricReward(reward_map=...)`` option; None for BC.
+        bias: forced ``b``; None keeps the config's (``--bias``, e.g. for sweeps).
+        negatives: forced ``DiscriminatorLoss(negatives=...)``; None keeps the config's. Without the
+            exploratory split there is no ``pi_n``, so every agent pair is a negative (``"all"``), as in the
+            DRAIL / GAIL / DiffAIL code.
+        trainer: ``"adversarial"`` (discriminator + PPO on the env) or ``"bc"`` (supervised on the
+            demonstrations; the env only evaluates).
+        paper: one line relating the method to the paper.
+    """
+
+    discriminator: Literal["diffusion", "diffail", "mlp"] | None
+    exploratory: bool
+    reward_map: Literal["asymmetric", "gail"] | None
+    bias: float | None
+    negatives: Literal["below_tau", "all"] | None
+    trainer: Literal["adversarial", "bc"]
+    paper: str
+
+
+METHODS: dict[str, MethodSpec] = {
+    "edail": MethodSpec("diffusion", True, "asymmetric", None, None, "adversarial",
+                        "EDAIL (ours in the paper): exploratory positives + asymmetric reward, Eq. 3-8."),
+    "drail": MethodSpec("diffusion", False, "asymmetric", 0.0, "all", "adversarial",
+                        "DRAIL baseline [23]: diffusion classifier (Eq. 6), log-odds reward (Eq. 2), b = 0."),
+    "diffail": MethodSpec("diffail", False, "gail", 0.0, "all", "adversarial",
+                          "DiffAIL baseline [9]: unconditional diffusion D = exp(-L), T = 10, r = -log(1 - D)."),
+    "gail": MethodSpec("mlp", False, "gail", 0.0, "all", "adversarial",
+                       "GAIL baseline [6]: MLP discriminator, r = -log(1 - D) (Sec. III-A)."),
+    "bc": MethodSpec(None, False, None, None, None, "bc",
+                     "BC baseline [4]: supervised on the demonstrations; a horizontal line in Fig. 3/4."),
+    "edail-explore-only": MethodSpec("diffusion", True, "asymmetric", 0.0, None, "adversarial",
+                                     "Ablation 'Exploratory Policy' (Fig. 7): exploratory positives, b = 0."),
+    "edail-asym-only": MethodSpec("diffusion", False, "asymmetric", None, "all", "adversarial",
+                                  "Ablation 'Asymmetric Reward' (Fig. 7): reward logit + b, no exploration."),
+}
+
+
+def method_spec(name: str) -> MethodSpec:
+    """``METHODS[name]``, with the valid names in the error."""
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+
+
+def apply_method(cfg: Any) -> Any:
+    """A copy of the config ``cfg`` with the method's forced values (``bias``, ``exploratory``,
+    ``negatives``). Idempotent, so a resumed run (whose config already holds them) is unchanged."""
+    spec = method_spec(cfg.method)
+    forced: dict[str, Any] = {"exploratory": spec.exploratory}
+    if spec.bias is not None:
+        forced["bias"] = spec.bias
+    if spec.negatives is not None:
+        forced["negatives"] = spec.negatives
+    return dataclasses.replace(cfg, **forced)
+
+
+def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) -> nn.Module | None:
+    """The discriminator of ``spec`` (None for BC) from the config ``cfg``.
+
+    * ``"diffusion"``: ``DiffusionDiscriminator(hidden=cfg.disc_hidden, depth=cfg.disc_depth,
+      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)`` (Table I widths);
+    * ``"diffail"``: ``DiffAILDiscriminator`` with DiffAIL's own width and depth and ``T = 10``
+      (``cfg.diffail_hidden`` / ``cfg.diffail_depth`` when the config has them), ``num_samples`` and
+      ``antithetic`` from the config;
+    * ``"mlp"``: ``MLPLogitDiscriminator`` (tanh) of the DRAIL code's GAIL size (``cfg.gail_hidden`` /
+      ``cfg.gail_depth`` when present).
+    """
+    kind = spec.discriminator
+    if kind is None:
+        return None
+    if kind == "diffusion":
+        return DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
+                                      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)
+    if kind == "diffail":
+        return DiffAILDiscriminator(obs_dim, act_dim, hidden=getattr(cfg, "diffail_hidden", DIFFAIL_HIDDEN),
+                                    depth=getattr(cfg, "diffail_depth", DIFFAIL_DEPTH),
+                                    num_timesteps=DIFFAIL_TIMESTEPS, num_samples=cfg.disc_num_samples,
+                                    antithetic=cfg.disc_antithetic)
+    if kind == "mlp":
+        return MLPLogitDiscriminator(obs_dim, act_dim, hidden=getattr(cfg, "gail_hidden", GAIL_HIDDEN),
+                                     depth=getattr(cfg, "gail_depth", GAIL_DEPTH))
+    raise ValueError(f"unknown discriminator kind {kind!r}")
