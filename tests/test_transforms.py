@@ -327,3 +327,54 @@ def test_mode_c_replay_buffer():
     sample = rb.sample(16)
     assert torch.equal(sample["exploratory"], torch.sigmoid(sample["disc_logit"]) >= 0.5)
     assert len(split) == int(sample["exploratory"].sum())
+
+
+# ---- reward maps (GAIL / DiffAIL use -log(1 - D); EDAIL / DRAIL the asymmetric logit + b) ------------------------
+
+@pytest.mark.parametrize("name, expected", [
+    ("gail", lambda l: -torch.log1p(-torch.sigmoid(l))),          # -log(1 - D)
+    ("log_d", lambda l: torch.log(torch.sigmoid(l))),              # log D
+    ("airl", lambda l: l),                                         # log D - log(1 - D)
+])
+def test_reward_map_names_match_their_formulas(name, expected):
+    logits = torch.tensor([-3.0, -0.5, 0.0, 0.7, 4.0])
+    out = AsymmetricReward(reward_map=name)(batch_with_logits(logits))
+    assert torch.allclose(out["next", "reward"].squeeze(-1), expected(logits), atol=1e-6)
+    assert torch.equal(out["next", "env_reward"], torch.zeros(5, 1))
+
+
+def test_reward_map_default_is_asymmetric_and_gail_stays_finite():
+    logits = torch.tensor([-1e4, 0.3, 1e4])
+    default = AsymmetricReward(0.4)(batch_with_logits(logits))["next", "reward"]
+    named = AsymmetricReward(0.4, reward_map="asymmetric")(batch_with_logits(logits))["next", "reward"]
+    assert torch.equal(default, named) and torch.equal(default.squeeze(-1), logits + 0.4)
+    gail = AsymmetricReward(reward_map="gail")(batch_with_logits(logits))["next", "reward"].squeeze(-1)
+    assert torch.isfinite(gail).all() and (gail >= 0).all()
+    assert gail[0] == 0.0 and gail[2] == 1e4  # softplus saturates exactly, no 1e-20 cap
+    custom = AsymmetricReward(reward_map=lambda l: 2 * l)(batch_with_logits(logits))["next", "reward"]
+    assert torch.equal(custom.squeeze(-1), 2 * logits)
+    assert "reward_map='gail'" in repr(AsymmetricReward(reward_map="gail"))
+
+
+def test_reward_map_with_return_normalisation_and_in_an_env():
+    logits = torch.tensor([[0.5, -1.0, 2.0, 0.1], [1.5, 0.2, -0.3, 0.0]])
+    done = torch.tensor([[False, True, False, False], [False, False, True, False]])
+    batch = batch_with_logits(logits)
+    batch["next", "done"] = done.unsqueeze(-1)
+    out = AsymmetricReward(reward_map="gail", normalize_returns=True)(batch)
+    expected = reference_normalisation(torch.nn.functional.softplus(logits), done)
+    assert torch.allclose(out["next", "reward"].squeeze(-1).double(), expected, atol=1e-6)
+    disc = make_disc()
+    env = TransformedEnv(ToyEnv(), Compose(RewardSum(), AsymmetricReward(reward_map="gail", discriminator=disc)))
+    td = env.rollout(3)
+    logit = logit_of(disc, td)
+    assert torch.allclose(td["next", "reward"], torch.nn.functional.softplus(logit), atol=1e-6)
+
+
+def test_reward_map_errors():
+    with pytest.raises(ValueError, match="unknown reward_map 'wgan'"):
+        AsymmetricReward(reward_map="wgan")
+    with pytest.raises(ValueError, match="only used by reward_map='asymmetric'"):
+        AsymmetricReward(0.4, reward_map="gail")
+    with pytest.raises(TypeError, match="name or a callable"):
+        AsymmetricReward(reward_map=3)

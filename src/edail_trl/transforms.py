@@ -18,6 +18,7 @@ ways to use them:
 from __future__ import annotations
 
 import warnings
+from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -28,9 +29,17 @@ from torchrl.envs import Transform
 from torchrl.envs.transforms import RunningMeanStd
 
 from edail_trl.objectives import exploratory_mask, exploratory_threshold
-from edail_trl.rewards import asymmetric_reward
+from edail_trl.rewards import airl_reward, asymmetric_reward, gail_reward, log_d_reward
 
-__all__ = ["AsymmetricReward", "ExploratorySplit"]
+__all__ = ["AsymmetricReward", "ExploratorySplit", "REWARD_MAPS"]
+
+# Name -> logit-to-reward map of edail_trl.rewards (the formulas live there only). "asymmetric" is the only map
+# that takes the bias b; the others are parameter-free.
+REWARD_MAPS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "airl": airl_reward,      # log D - log(1 - D) = logit (Eq. 2; "asymmetric" with b = 0)
+    "gail": gail_reward,      # -log(1 - D) = softplus(logit) (GAIL, DiffAIL)
+    "log_d": log_d_reward,    # log D = -softplus(-logit)
+}
 
 
 def _under_next(key: NestedKey, name: str) -> NestedKey:
@@ -55,7 +64,13 @@ def _get_logit(tensordict: TensorDictBase, key: NestedKey, discriminator: Tensor
 
 
 class AsymmetricReward(Transform):
-    """Writes EDAIL's reward ``r = disc_logit + b`` (Eq. 8) to ``("next", "reward")``.
+    """Writes EDAIL's reward ``r = disc_logit + b`` (Eq. 8), or another logit map, to ``("next", "reward")``.
+
+    ``reward_map`` picks the map of :mod:`edail_trl.rewards`: ``"asymmetric"`` (default, ``logit + b``: EDAIL,
+    and DRAIL / AIRL with ``b = 0``), ``"gail"`` (``-log(1 - D) = softplus(logit)``: GAIL and DiffAIL),
+    ``"airl"`` (``logit``), ``"log_d"`` (``log D``) or any callable ``logit -> reward``. Only ``"asymmetric"``
+    takes the bias; the others require ``bias=0``. Everything else (env-reward copy, return normalisation,
+    the three modes) is the same for every map.
 
     The env's reward is first copied to ``("next", "env_reward")`` (only if that entry is absent, so applying
     the transform twice keeps the true env reward). Stock ``GAE`` / ``ClipPPOLoss`` read ``("next", "reward")``,
@@ -75,6 +90,7 @@ class AsymmetricReward(Transform):
         bias: the shift ``b`` (Table I: 0.4 or 3). Default 0 (the AIRL / DRAIL reward, Eq. 2).
 
     Keyword Args:
+        reward_map: ``"asymmetric"``, ``"gail"``, ``"airl"``, ``"log_d"`` or a callable. Default ``"asymmetric"``.
         discriminator: used when the input has no ``logit_key`` entry. Default None.
         logit_key: Default ``"disc_logit"``.
         reward_key: where the IL reward goes, under ``"next"``. Default ``("next", "reward")``.
@@ -91,14 +107,28 @@ class AsymmetricReward(Transform):
         >>> AsymmetricReward(0.4)(batch)["next", "reward"]
         tensor([[-0.6000],
                 [ 2.4000]])
+        >>> AsymmetricReward(reward_map="gail")(batch.exclude(("next", "env_reward")))["next", "reward"]
+        tensor([[0.3133],
+                [2.1269]])
     """
 
     def __init__(
-        self, bias: float = 0.0, *, discriminator: TensorDictModuleBase | None = None,
+        self, bias: float = 0.0, *, reward_map: str | Callable[[torch.Tensor], torch.Tensor] = "asymmetric",
+        discriminator: TensorDictModuleBase | None = None,
         logit_key: NestedKey = "disc_logit", reward_key: NestedKey = ("next", "reward"),
         env_reward_key: NestedKey | None = ("next", "env_reward"), done_key: NestedKey = ("next", "done"),
         normalize_returns: bool = False, gamma: float = 0.99, eps: float = 1e-8,
     ) -> None:
+        if isinstance(reward_map, str):
+            if reward_map != "asymmetric" and reward_map not in REWARD_MAPS:
+                raise ValueError(f"unknown reward_map {reward_map!r}; valid: asymmetric, {', '.join(REWARD_MAPS)} "
+                                 "or a callable logit -> reward.")
+        elif not callable(reward_map):
+            raise TypeError(f"reward_map must be a name or a callable, got {type(reward_map).__name__}.")
+        if reward_map != "asymmetric" and float(bias) != 0.0:
+            raise ValueError(f"bias={bias} is only used by reward_map='asymmetric' (logit + b); "
+                             f"reward_map={reward_map!r} takes no bias.")
+        self.reward_map = reward_map
         self._reward_rel = _under_next(reward_key, "reward_key")
         self._env_reward_rel = None if env_reward_key is None else _under_next(env_reward_key, "env_reward_key")
         self._done_rel = _under_next(done_key, "done_key")
@@ -110,6 +140,13 @@ class AsymmetricReward(Transform):
         if normalize_returns:
             self.return_rms = RunningMeanStd(shape=())
             self.register_buffer("running_return", torch.zeros(0))
+
+    def reward(self, logit: torch.Tensor) -> torch.Tensor:
+        """The unnormalised reward of ``logit`` under ``reward_map``."""
+        if self.reward_map == "asymmetric":
+            return asymmetric_reward(logit, self.bias)
+        fn = REWARD_MAPS[self.reward_map] if isinstance(self.reward_map, str) else self.reward_map
+        return fn(logit)
 
     def _normalize_step(self, r: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         """One time step ``r``, ``done`` ``[*n_envs, 1]``."""
@@ -137,7 +174,7 @@ class AsymmetricReward(Transform):
                env_reward_key: NestedKey | None, done_key: NestedKey, time_dim: int | None) -> None:
         """Writes the reward into ``tensordict`` (the batch, or the ``"next"`` sub-tensordict in an env)."""
         env_reward = tensordict.get(reward_key, None)
-        r = asymmetric_reward(logit, self.bias)
+        r = self.reward(logit)
         if env_reward is not None:
             if env_reward_key is not None and env_reward_key not in tensordict.keys(True):
                 tensordict.set(env_reward_key, env_reward)
@@ -180,7 +217,8 @@ class AsymmetricReward(Transform):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(bias={self.bias}, logit_key={self.logit_key!r}, "
+        name = self.reward_map if isinstance(self.reward_map, str) else getattr(self.reward_map, "__name__", "?")
+        return (f"{type(self).__name__}(bias={self.bias}, reward_map={name!r}, logit_key={self.logit_key!r}, "
                 f"reward_key={self.reward_key!r}, normalize_returns={self.normalize_returns})")
 
 

@@ -1,0 +1,227 @@
+"""Aggregate a folder of runs into a markdown results table and Fig. 3/4-style curves.
+
+    python recipes/aggregate.py runs/grid [more folders] --out docs/results_grid.md --budgets 2.5e5 5e5 1e6
+
+Every folder under the given ones that holds ``metrics.jsonl`` and ``config.json`` is a run. Runs are grouped
+by ``(task, method, demo_fraction)`` (``--group-by`` adds config fields, e.g. ``bias`` for a sweep). For each
+group the table gives mean ± std over seeds (population std, as the curves' bands) of the task's metric
+(``eval/success_rate`` in %, or ``eval/return`` for hopper / walker) at the last evaluation, and at each frame
+budget the last evaluation at or before it. A run counts at a budget only once it has logged that many frames;
+a run whose evaluations are all at frame 0 (BC: no env interaction) counts everywhere. One PNG per (task,
+fraction) goes next to the markdown file (``--figures``), with BC drawn as a horizontal line as in the paper.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from plot_curves import aggregate, read_curve
+
+RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
+DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
+
+
+def task_metric(task: str) -> str:
+    return "eval/return" if task in RETURN_TASKS else "eval/success_rate"
+
+
+@dataclass
+class RunData:
+    path: Path
+    config: dict
+    frames: np.ndarray  # of the evaluations
+    values: np.ndarray
+    last_frames: int  # of any row: how far the run got
+    finished: bool
+
+    @property
+    def offline(self) -> bool:
+        """All evaluations at frame 0: a method that does not use the env to train (BC)."""
+        return bool(len(self.frames)) and bool((self.frames == 0).all())
+
+
+def find_runs(roots: list[Path]) -> list[Path]:
+    """Every folder under ``roots`` (or a root itself) with both ``metrics.jsonl`` and ``config.json``."""
+    found = {p.parent for root in roots for p in Path(root).rglob("metrics.jsonl")}
+    return sorted(p for p in found if (p / "config.json").is_file())
+
+
+def load_run(path: Path, metric: str | None = None) -> RunData | None:
+    """The evaluations of ``metric`` (default: the task's) in one run, or None if it has none yet."""
+    config = json.loads((path / "config.json").read_text())
+    metric = metric or task_metric(config["task"])
+    rows = [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    last = max((int(r["frames"]) for r in rows), default=0)
+    try:
+        frames, values = read_curve(path, metric)
+    except ValueError:  # no evaluation logged yet
+        return None
+    return RunData(path, config, frames, values, last, (path / "final.pt").exists())
+
+
+def value_at(run: RunData, budget: float | None) -> float | None:
+    """The last evaluation at or before ``budget`` frames (None: the final one); None if the run has not
+    reached the budget (or has no evaluation before it)."""
+    if budget is None or run.offline:
+        return float(run.values[-1])
+    if run.last_frames < budget:
+        return None
+    mask = run.frames <= budget
+    return float(run.values[mask][-1]) if mask.any() else None
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and population std (ddof 0, as ``plot_curves.aggregate``).
+
+    >>> mean_std([0.5, 0.7, 0.9])  # doctest: +ELLIPSIS
+    (0.7..., 0.1632...)
+    """
+    arr = np.asarray(values, float)
+    return float(arr.mean()), float(arr.std())
+
+
+def group_runs(runs: list[RunData], group_by: tuple[str, ...] = DEFAULT_GROUP_BY) -> dict[tuple, list[RunData]]:
+    groups: dict[tuple, list[RunData]] = defaultdict(list)
+    for run in runs:
+        groups[tuple(run.config.get(k) for k in group_by)].append(run)
+    return dict(sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])))
+
+
+def summarize(runs: list[RunData], budgets: list[float], group_by: tuple[str, ...] = DEFAULT_GROUP_BY) -> list[dict]:
+    """One row per group: the key, seeds, finished seeds, and ``(mean, std, n)`` (or None) for
+    ``"final"`` and each budget; values in the metric's units (success rate as a fraction)."""
+    rows = []
+    for key, members in group_runs(runs, group_by).items():
+        row = dict(zip(group_by, key), seeds=len(members), finished=sum(r.finished for r in members),
+                   metric=task_metric(members[0].config["task"]))
+        for label, budget in [("final", None), *((b, b) for b in budgets)]:
+            vals = [v for v in (value_at(r, budget) for r in members) if v is not None]
+            row[label] = (*mean_std(vals), len(vals)) if vals else None
+        rows.append(row)
+    return rows
+
+
+def fmt_frames(n: float) -> str:
+    """``250000 -> '250k'``, ``1e6 -> '1M'``, ``2.5e6 -> '2.5M'``."""
+    for unit, div in (("M", 1e6), ("k", 1e3)):
+        if n >= div:
+            return f"{n / div:g}{unit}"
+    return f"{n:g}"
+
+
+def fmt_cell(stat: tuple[float, float, int] | None, metric: str, seeds: int) -> str:
+    if stat is None:
+        return "—"
+    mean, std, n = stat
+    scale, digits = (100.0, 1) if metric == "eval/success_rate" else (1.0, 1)
+    cell = f"{mean * scale:.{digits}f} ± {std * scale:.{digits}f}"
+    return cell + (f" (n={n})" if n != seeds else "")
+
+
+def markdown(rows: list[dict], budgets: list[float], group_by: tuple[str, ...] = DEFAULT_GROUP_BY,
+             figures: list[Path] | None = None, base: Path | None = None) -> str:
+    """The results table (one per metric kind) and links to the figures."""
+    lines = ["<!-- generated by recipes/aggregate.py; edit the runs, not this file -->", ""]
+    for metric, title in (("eval/success_rate", "Success rate (%)"), ("eval/return", "Return")):
+        sub = [r for r in rows if r["metric"] == metric]
+        if not sub:
+            continue
+        head = [k.replace("demo_fraction", "demos") for k in group_by] + ["seeds", "final"]
+        head += [f"@{fmt_frames(b)}" for b in budgets]
+        lines += [f"### {title}: mean ± std over seeds", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for r in sub:
+            seeds = f"{r['seeds']}" + ("" if r["finished"] == r["seeds"] else f" ({r['finished']} finished)")
+            cells = [_key_cell(k, r[k]) for k in group_by] + [seeds, fmt_cell(r["final"], metric, r["seeds"])]
+            cells += [fmt_cell(r[b], metric, r["seeds"]) for b in budgets]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    lines.append("final: last evaluation of each run; @N: last evaluation at or before N env frames "
+                 "(runs that have not reached N are left out; BC uses no env frames and counts everywhere).")
+    for fig in figures or []:
+        rel = fig.relative_to(base) if base is not None and fig.is_relative_to(base) else fig
+        lines += ["", f"![{fig.stem}]({rel.as_posix()})"]
+    return "\n".join(lines) + "\n"
+
+
+def _key_cell(key: str, value) -> str:
+    if key == "demo_fraction" and isinstance(value, (int, float)):
+        return f"{value * 100:g}%"
+    return str(value)
+
+
+def plot_task(runs: list[RunData], metric: str, out: Path, title: str) -> None:
+    """Curves of one (task, fraction): one line + band per method (mean ± std over seeds on a common grid,
+    ``plot_curves.aggregate``); offline methods (BC) as a horizontal line with a band."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    by_method: dict[str, list[RunData]] = defaultdict(list)
+    for run in runs:
+        by_method[run.config["method"]].append(run)
+    scale = 100.0 if metric == "eval/success_rate" else 1.0
+    for method, members in sorted(by_method.items()):
+        label = f"{method} ({len(members)} seed{'s' * (len(members) > 1)})"
+        if all(r.offline for r in members):
+            mean, std = mean_std([float(r.values[-1]) for r in members])
+            line = ax.axhline(mean * scale, linestyle="--", label=label)
+            ax.axhspan((mean - std) * scale, (mean + std) * scale, color=line.get_color(), alpha=0.15)
+            continue
+        grid, mean, std = aggregate([(r.frames, r.values) for r in members if not r.offline])
+        (line,) = ax.plot(grid, mean * scale, label=label)
+        ax.fill_between(grid, (mean - std) * scale, (mean + std) * scale, color=line.get_color(), alpha=0.25)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate (%)" if scale == 100.0 else "return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | None = None,
+        group_by: tuple[str, ...] = DEFAULT_GROUP_BY, plots: bool = True) -> list[dict]:
+    """Aggregate ``roots`` into the markdown file ``out`` and the PNGs; returns the table rows."""
+    runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None]
+    if not runs:
+        raise SystemExit(f"no run with evaluations under {', '.join(map(str, roots))}")
+    rows = summarize(runs, budgets, group_by)
+    figures = []
+    if plots:
+        figures_dir = figures_dir or out.parent / "figures"
+        panels: dict[tuple, list[RunData]] = defaultdict(list)
+        for r in runs:
+            panels[(r.config["task"], r.config["demo_fraction"])].append(r)
+        for (task, fraction), members in sorted(panels.items()):
+            path = figures_dir / f"curves_{task}_{fraction:g}.png"
+            plot_task(members, task_metric(task), path, f"{task}, {fraction * 100:g}% of the demonstrations")
+            figures.append(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(markdown(rows, budgets, group_by, figures, out.parent))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("roots", nargs="+", type=Path, help="folders holding runs (searched recursively)")
+    parser.add_argument("--out", type=Path, default=Path("docs/results_grid.md"))
+    parser.add_argument("--budgets", nargs="*", type=float, default=[2.5e5, 5e5, 1e6])
+    parser.add_argument("--figures", type=Path, default=None, help="PNG folder (default: <out dir>/figures)")
+    parser.add_argument("--group-by", nargs="+", default=list(DEFAULT_GROUP_BY))
+    parser.add_argument("--no-plots", action="store_true")
+    args = parser.parse_args(argv)
+    rows = run(args.roots, args.out, args.budgets, args.figures, tuple(args.group_by), not args.no_plots)
+    print(f"wrote {args.out} ({len(rows)} groups)")
+
+
+if __name__ == "__main__":
+    main()
