@@ -90,3 +90,18 @@ def test_config_errors_name_the_field() -> None:
         parse_args(Config(), ["--preset", "fast"])
     with pytest.raises(ValueError, match="num_envs must be positive"):
         Config(num_envs=0)
+
+
+@pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
+                                    "edail-asym-only"])
+def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:
+    cfg = dataclasses.replace(apply_preset(Config(task="maze2d", method=method), "smoke"),
+                              output_dir=str(tmp_path), logger="none", progress=False)
+    result = train(cfg)
+    assert "eval/success_rate" in result
+    run = tmp_path / cfg.name
+    assert (run / "final.pt").is_file()
+    saved = json.loads((run / "config.json").read_text())
+    if method in ("drail", "edail-explore-only", "gail", "diffail"):
+        assert saved["bias"] == 0.0
+    assert saved["exploratory"] == (method in ("edail", "edail-explore-only"))

@@ -11,7 +11,9 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, get_type_hints
 
-METHODS = ("edail",)
+from .methods import METHODS as _METHOD_TABLE
+
+METHODS = tuple(_METHOD_TABLE)
 LOGGERS = ("wandb", "csv", "none")
 
 
@@ -61,6 +63,12 @@ class Config:
     gae_lambda: float = _f(0.95, "GAE lambda")
     max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
     log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
+    # --- BC (method bc: supervised on the demonstrations; the env only evaluates) -----------------------
+    bc_steps: int = _f(5000, "Adam steps on the demonstrations")
+    bc_batch_size: int = _f(128, "BC minibatch size (reference traj-batch-size)")
+    bc_lr: float = _f(1e-3, "BC Adam learning rate, cosine-decayed to 0")
+    bc_loss: str = _f("nll", "BC loss: Gaussian NLL of the expert action, or MSE of the mean", choices=("nll", "mse"))
+    bc_eval_interval: int = _f(1000, "BC steps between evaluations (0: only at the end)")
     # --- evaluation, logging, checkpoints ----------------------------------------------------------------
     eval_interval: int = _f(100_000, "frames between evaluations (0: only at the end)")
     eval_episodes: int = _f(20, "episodes per evaluation (one per eval env)")
@@ -88,7 +96,8 @@ class Config:
             raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
                      "disc_batch_size", "disc_epochs", "disc_num_samples", "explore_capacity",
-                     "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads"):
+                     "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads", "bc_steps",
+                     "bc_batch_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.frames_per_batch % self.num_envs:
@@ -109,7 +118,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # One iteration of every phase, in well under a minute on 2 CPU cores.
     "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
                   ppo_epochs=2, ppo_minibatches=4, eval_interval=512, eval_episodes=2,
-                  checkpoint_interval=512, disc_batch_size=32, explore_capacity=256),
+                  checkpoint_interval=512, disc_batch_size=32, explore_capacity=256, bc_steps=50,
+                  bc_eval_interval=25),
 }
 
 

@@ -25,15 +25,17 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv, VecNormV2
 
 from edail_trl.data import load_demos, subset_demos, validate_demos
-from edail_trl.discriminators import DiffusionDiscriminator, normalize_observation
+from edail_trl.discriminators import normalize_observation
 from edail_trl.envs import make_env
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater
 from edail_trl.transforms import AsymmetricReward, ExploratorySplit
 
+from .bc_trainer import train_bc
 from .config import Config
 from .evaluation import evaluate
+from .methods import METHODS, apply_method, build_discriminator
 from .run_io import MetricsRecord, load_checkpoint, log_metrics, make_logger, save_checkpoint
 
 OBS, ACT = "observation", "action"
@@ -97,6 +99,8 @@ def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.o
 
 def train(cfg: Config) -> dict[str, float]:
     """Train with ``cfg``; returns the last evaluation's metrics."""
+    cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
+    method = METHODS[cfg.method]
     run_dir = Path(cfg.output_dir) / cfg.name
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
@@ -119,16 +123,20 @@ def train(cfg: Config) -> dict[str, float]:
     demos_all = load_demos(cfg.demos or cfg.task)
     validate_demos(demos_all, train_env)
     expert = subset_demos(demos_all, cfg.demo_fraction, seed=cfg.seed).select(OBS, ACT)
+    if method.trainer == "bc":  # supervised only: the training envs were needed just to validate the demos
+        train_env.close()
+        eval_env.close()
+        return train_bc(cfg, run_dir, expert)
 
     # --- components ----------------------------------------------------------------------------------
     actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
                                       action_spec=train_env.action_spec)
-    disc = DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
-                                  num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)
+    disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
     disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
-    reward = AsymmetricReward(bias=cfg.bias, normalize_returns=cfg.reward_norm, gamma=cfg.gamma)
+    reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
+                              gamma=cfg.gamma)
     iterations = -(-cfg.total_frames // cfg.frames_per_batch)
     ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,

@@ -1,0 +1,60 @@
+"""The BC baseline's training path: supervised on the demonstrations, the env used only for evaluation.
+
+Rows are written at ``frames = 0`` (BC uses no environment frames), so the results table counts BC at every
+frame budget and the curves draw it as a horizontal line, as in the paper's Fig. 3/4.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+
+from edail_trl.bc import BCLoss, demo_observation_norm
+from edail_trl.envs import make_env
+from edail_trl.policies import make_actor_critic
+
+from .config import Config
+from .evaluation import evaluate
+from .run_io import MetricsRecord, log_metrics, make_logger, save_checkpoint
+
+
+def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, float]:
+    """Fit the Gaussian actor to ``expert`` (raw observations) with ``BCLoss``; returns the last evaluation."""
+    norm = demo_observation_norm(expert)  # fixed demo statistics, shared by the data and the eval env
+    data = norm(expert.clone())
+    eval_env = make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000)
+    eval_env = eval_env.append_transform(norm.clone()) if hasattr(eval_env, "append_transform") else eval_env
+    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                 action_spec=eval_env.action_spec)
+    loss_fn = BCLoss(actor, loss_type=cfg.bc_loss)
+    optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc_lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc_steps)
+    logger = make_logger(cfg.logger, run_dir, cfg.name, cfg.wandb_project, dataclasses.asdict(cfg))
+    record = MetricsRecord(run_dir / "metrics.jsonl")
+    n = data.batch_size[0]
+    result: dict[str, float] = {}
+    try:
+        for step in range(1, cfg.bc_steps + 1):
+            out = loss_fn(data[torch.randint(n, (cfg.bc_batch_size,))])
+            optim.zero_grad(set_to_none=True)
+            out["loss_bc"].backward()
+            optim.step()
+            sched.step()
+            last = step == cfg.bc_steps
+            if last or (cfg.bc_eval_interval and step % cfg.bc_eval_interval == 0):
+                eval_env.set_seed(cfg.seed + 10_000 + step)
+                with torch.random.fork_rng():
+                    result = {f"eval/{k}": v for k, v in
+                              evaluate(actor, eval_env, deterministic=cfg.eval_deterministic).items()}
+                row = {f"bc/{k}": v.item() for k, v in out.items()} | {"bc/step": float(step)} | result
+                log_metrics(logger, record, row, frames=0)
+        save_checkpoint(run_dir / "final.pt", {"actor": actor.state_dict(), "obs_norm": norm.state_dict(),
+                                               "config": dataclasses.asdict(cfg), "frames": 0})
+    finally:
+        eval_env.close()
+        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+            logger.experiment.finish()
+    return result
