@@ -24,7 +24,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv, VecNormV2
 
-from edail_trl.data import load_demos, subset_demos, validate_demos
+from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import normalize_observation
 from edail_trl.envs import make_env
 from edail_trl.objectives import DiscriminatorLoss
@@ -121,8 +121,11 @@ def train(cfg: Config) -> dict[str, float]:
 
     # --- demonstrations (raw observations; normalised with the live stats each time they are drawn) ----
     demos_all = load_demos(cfg.demos or cfg.task)
-    validate_demos(demos_all, train_env)
+    validate_demos(demos_all, train_env, source=str(demo_path(cfg.demos or cfg.task)))
     expert = subset_demos(demos_all, cfg.demo_fraction, seed=cfg.seed).select(OBS, ACT)
+    if expert.batch_size[0] < cfg.disc_batch_size:
+        print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc_batch_size}: "
+              "expert batches are drawn with replacement")
     if method.trainer == "bc":  # supervised only: the training envs were needed just to validate the demos
         train_env.close()
         eval_env.close()

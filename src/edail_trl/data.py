@@ -75,8 +75,12 @@ def read_demos(path_or_task: str | Path) -> dict[str, np.ndarray]:
     path = demo_path(path_or_task)
     if not path.exists():
         raise FileNotFoundError(f"no demonstration file {path} (task names map to {DEMO_DIR}/<task>.npz)")
-    with np.load(path, allow_pickle=False) as f:
-        data = {k: f[k] for k in f.files}
+    try:  # allow_pickle=False: a file holding pickled objects is refused, never executed
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as err:  # corrupt, truncated, not an npz, or pickled objects: one line naming the file
+        raise ValueError(f"{path}: cannot read demonstrations ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else 'unreadable'})") from None
     missing = [k for k in ARRAY_KEYS if k not in data]
     if missing:
         raise ValueError(f"{path}: missing key(s) {missing}; found {sorted(data)}")

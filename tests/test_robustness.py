@@ -1,0 +1,123 @@
+"""Bad input at the boundary: each failure is a one-line message naming the file, key and shapes."""
+from __future__ import annotations
+
+import dataclasses
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from edail_trl.data import load_demos, read_demos, validate_demos
+from edail_trl.envs import make_env
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+from edail_common import Config, parse_args, train  # noqa: E402
+from edail_common.config import apply_preset  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+
+
+def write_demos(path: Path, n: int = 8, obs_dim: int = 6, act_dim: int = 2, **changes) -> Path:
+    arrays = dict(observation=np.zeros((n, obs_dim), np.float32), action=np.zeros((n, act_dim), np.float32),
+                  next_observation=np.zeros((n, obs_dim), np.float32), done=np.zeros(n, bool),
+                  episode=np.zeros(n, np.int64), task=np.array("maze2d"))
+    arrays.update(changes)
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.fixture(scope="module")
+def maze_env():
+    env = make_env("maze2d")
+    yield env
+    env.close()
+
+
+def test_wrong_observation_dim_names_file_key_and_shapes(tmp_path: Path, maze_env) -> None:
+    path = write_demos(tmp_path / "bad.npz", obs_dim=5, next_observation=np.zeros((8, 5), np.float32))
+    with pytest.raises(ValueError, match=r"bad\.npz: key 'observation' has shape \[8, 5\] but the env's "
+                                         r"observation_spec\['observation'\] expects \[\.\.\., 6\]"):
+        load_demos(path, env=maze_env)
+
+
+def test_wrong_action_dim(tmp_path: Path, maze_env) -> None:
+    path = write_demos(tmp_path / "act.npz", act_dim=3)
+    with pytest.raises(ValueError, match=r"act\.npz: key 'action' has shape \[8, 3\].*expects \[\.\.\., 2\]"):
+        load_demos(path, env=maze_env)
+
+
+def test_missing_key(tmp_path: Path) -> None:
+    path = tmp_path / "nokey.npz"
+    np.savez(path, observation=np.zeros((4, 6), np.float32))
+    with pytest.raises(ValueError, match=r"nokey\.npz: missing key\(s\) \['action'"):
+        read_demos(path)
+
+
+def test_non_finite_values(tmp_path: Path, maze_env) -> None:
+    obs = np.zeros((8, 6), np.float32)
+    obs[3, 2] = np.nan
+    path = write_demos(tmp_path / "nan.npz", observation=obs)
+    with pytest.raises(ValueError, match=r"nan\.npz: key 'observation' has 1 row\(s\) with non-finite values"):
+        load_demos(path, env=maze_env)
+
+
+def test_empty_dataset(tmp_path: Path, maze_env) -> None:
+    path = write_demos(tmp_path / "empty.npz", n=0)
+    with pytest.raises(ValueError, match=r"empty\.npz: demonstrations are empty"):
+        validate_demos(load_demos(path), maze_env, source=str(path))
+
+
+def test_corrupt_demo_file(tmp_path: Path) -> None:
+    path = tmp_path / "corrupt.npz"
+    path.write_bytes(b"PK\x03\x04 not really a zip file")
+    with pytest.raises(ValueError, match=r"corrupt\.npz: cannot read demonstrations"):
+        read_demos(path)
+
+
+class _Exploit:
+    def __reduce__(self):
+        return (Path.touch, (Path("/tmp/edail_trl_pwned"),))
+
+
+def test_pickled_objects_in_demos_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "evil.npz"
+    np.savez(path, observation=np.array([_Exploit()], dtype=object), action=np.zeros((1, 2)))
+    with pytest.raises(ValueError, match=r"evil\.npz: cannot read demonstrations.*allow_pickle"):
+        read_demos(path)
+    assert not Path("/tmp/edail_trl_pwned").exists()
+
+
+def test_malicious_checkpoint_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "evil.pt"
+    path.write_bytes(pickle.dumps({"actor": _Exploit()}))
+    with pytest.raises(ValueError, match=r"cannot load checkpoint .*evil\.pt"):
+        load_checkpoint(path)
+    assert not Path("/tmp/edail_trl_pwned").exists()
+
+
+def test_corrupt_and_missing_checkpoint(tmp_path: Path) -> None:
+    bad = tmp_path / "trunc.pt"
+    bad.write_bytes(b"\x00" * 16)
+    with pytest.raises(ValueError, match=r"cannot load checkpoint .*trunc\.pt"):
+        load_checkpoint(bad)
+    with pytest.raises(FileNotFoundError, match=r"checkpoint .*nope\.pt does not exist"):
+        parse_args(Config(), ["--resume", str(tmp_path / "nope.pt")])
+
+
+def test_unknown_names_list_the_valid_ones() -> None:
+    with pytest.raises(ValueError, match=r"unknown task 'pong'; valid tasks: fetchpush, fetchpush-v4, maze2d"):
+        make_env("pong")
+    with pytest.raises(ValueError, match=r"method must be one of edail, drail, diffail, gail, bc"):
+        Config(method="sqil")
+
+
+def test_fewer_pairs_than_the_batch_are_drawn_with_replacement(tmp_path: Path, capsys) -> None:
+    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+                              logger="none", progress=False, demo_fraction=0.001)  # 18 pairs < batch 32
+    result = train(cfg)
+    assert "expert batches are drawn with replacement" in capsys.readouterr().out
+    assert np.isfinite(result["eval/return"])
+
