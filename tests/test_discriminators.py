@@ -180,3 +180,22 @@ def test_normalize_observation_errors():
     per_env._step(TensorDict(), TensorDict(observation=torch.randn(4, 3), batch_size=[4]))
     with pytest.raises(ValueError, match="reduce_batch_dims=True"):
         normalize_observation(pairs(2), per_env)
+
+
+def test_common_noise_cancels_the_shared_draw_noise() -> None:
+    """With common (t, eps) draws a denoiser that ignores the label gives L+ == L- exactly: logit 0, D = 0.5;
+    with the reference's independent draws the same denoiser gives a noisy non-zero logit."""
+    import torch
+    from tensordict import TensorDict
+    from edail_trl.discriminators import DiffusionDiscriminator
+
+    torch.manual_seed(0)
+    td = TensorDict(observation=torch.randn(64, 3), action=torch.randn(64, 2), batch_size=[64])
+    shared = DiffusionDiscriminator(3, 2, hidden=16, depth=1, common_noise=True)
+    with torch.no_grad():
+        for p in shared.denoiser.parameters():  # label-blind: zero every weight so eps_hat = output bias
+            p.zero_()
+    assert torch.equal(shared(td.clone())["disc_logit"], torch.zeros(64, 1))
+    independent = DiffusionDiscriminator(3, 2, hidden=16, depth=1, common_noise=False)
+    independent.load_state_dict(shared.state_dict())
+    assert independent(td.clone())["disc_logit"].abs().mean() > 0.01

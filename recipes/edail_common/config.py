@@ -44,6 +44,9 @@ class Config:
     disc_num_samples: int = _f(1, "(t, eps) draws averaged per diffusion loss (reference: 1)")
     disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
     disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
+    disc_common_noise: bool = _f(True, "both class branches on the same (t, eps) draws (reference: False)")
+    disc_min_steps: int = _f(4, "at least this many disc steps per iteration, via extra passes over a small "
+                                "expert set (reference: 1 at 1 % Push)")
     # --- EDAIL -------------------------------------------------------------------------------------------
     bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
@@ -95,7 +98,7 @@ class Config:
         if not 0.0 <= self.tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
-                     "disc_batch_size", "disc_epochs", "disc_num_samples", "explore_capacity",
+                     "disc_batch_size", "disc_epochs", "disc_num_samples", "disc_min_steps", "explore_capacity",
                      "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads", "bc_steps",
                      "bc_batch_size"):
             if getattr(self, name) <= 0:

@@ -68,10 +68,13 @@ def expert_batches(num_pairs: int, batch_size: int) -> list[torch.Tensor]:
 def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.optim.Optimizer,
                          expert: TensorDictBase, agent: TensorDictBase, split: ExploratorySplit,
                          vecnorm: VecNormV2) -> dict[str, float]:
-    """Reference schedule: ``disc_epochs`` passes of zip(expert batches, exploratory batches, agent batches)."""
+    """``disc_epochs`` passes of zip(expert batches, exploratory batches, agent batches) (the reference's
+    schedule), with extra passes while fewer than ``disc_min_steps`` steps were taken."""
     bs = cfg.disc_batch_size
     metrics: list[TensorDictBase] = []
-    for _ in range(cfg.disc_epochs):
+    per_epoch = min(max(expert.numel() // bs, 1), agent.numel() // bs)
+    epochs = max(cfg.disc_epochs, -(-cfg.disc_min_steps // max(per_epoch, 1)))
+    for _ in range(epochs):
         agent_perm = torch.randperm(agent.numel())
         for k, exp_idx in enumerate(expert_batches(expert.numel(), bs)):
             agent_idx = agent_perm[k * bs:(k + 1) * bs]

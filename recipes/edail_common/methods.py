@@ -120,7 +120,8 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
         return None
     if kind == "diffusion":
         return DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
-                                      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)
+                                      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic,
+                                      common_noise=getattr(cfg, "disc_common_noise", False))
     if kind == "diffail":
         return DiffAILDiscriminator(obs_dim, act_dim, hidden=getattr(cfg, "diffail_hidden", DIFFAIL_HIDDEN),
                                     depth=getattr(cfg, "diffail_depth", DIFFAIL_DEPTH),

@@ -22,13 +22,15 @@ Actions are never normalised (the raw, unclipped Gaussian sample, as the referen
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
-from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_bar
+from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_bar, q_sample, sample_timesteps
 from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser
 
 __all__ = [
@@ -129,6 +131,8 @@ class DiffusionDiscriminator(_PairDiscriminator):
         num_timesteps: diffusion steps ``T``. Default 1000.
         num_samples: ``(t, eps)`` draws averaged per branch. Default 1 (reference).
         antithetic: antithetic timesteps (DRAIL) instead of independent ones (EDAIL). Default False.
+        common_noise: evaluate both branches on the same ``(t, eps)`` draws (common random numbers) in one
+            batched call, instead of the reference's independent draws. Default False (reference).
         observation_key, action_key: input keys. Defaults ``"observation"``, ``"action"``.
         out_key: output key. Default ``"disc_logit"``.
 
@@ -149,10 +153,12 @@ class DiffusionDiscriminator(_PairDiscriminator):
     def __init__(
         self, obs_dim: int, act_dim: int, *, hidden: int = 1024, depth: int = 3, label_dim: int = 10,
         num_timesteps: int = 1000, num_samples: int = 1, antithetic: bool = False,
+        common_noise: bool = False,
         observation_key: NestedKey = "observation", action_key: NestedKey = "action",
         out_key: NestedKey = "disc_logit",
     ) -> None:
         super().__init__(obs_dim, act_dim, observation_key, action_key, out_key)
+        self.common_noise = common_noise
         self.denoiser = ConditionalDenoiser(
             obs_dim + act_dim, hidden=hidden, depth=depth, label_dim=label_dim, num_timesteps=num_timesteps
         )
@@ -162,9 +168,30 @@ class DiffusionDiscriminator(_PairDiscriminator):
 
     def diffusion_losses(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(L+, L-)``, each ``[*B, 1]``: the denoising losses with the expert and the agent label."""
+        if self.common_noise:
+            return self._common_noise_losses(x)
         kwargs = dict(num_samples=self.num_samples, antithetic=self.antithetic, generator=self.generator)
         loss_expert = denoising_loss(self.denoiser, x, 1.0, self.alpha_bar, **kwargs)
         loss_agent = denoising_loss(self.denoiser, x, 0.0, self.alpha_bar, **kwargs)
+        return loss_expert, loss_agent
+
+    def _common_noise_losses(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both branches on the same ``(t, eps)`` draws (common random numbers), in one batched call.
+
+        ``E[L- - L+]`` is unchanged, but the draw-to-draw noise that the two branches share cancels in the
+        logit instead of dominating it: the logit then only measures how the label changes the denoising.
+        """
+        batch_shape, dim = x.shape[:-1], x.shape[-1]
+        n, k = math.prod(batch_shape), self.num_samples
+        x = x.reshape(1, n, dim).expand(k, n, dim).reshape(k * n, dim)
+        t = torch.cat([sample_timesteps(n, self.alpha_bar.shape[0], antithetic=self.antithetic,
+                                        generator=self.generator, device=x.device) for _ in range(k)])
+        noise = torch.randn(x.shape, generator=self.generator, device=x.device, dtype=x.dtype)
+        x_t = q_sample(x, t, noise, self.alpha_bar)
+        labels = torch.cat([torch.ones(k * n), torch.zeros(k * n)]).to(x)
+        eps_hat = self.denoiser(torch.cat([x_t, x_t]), torch.cat([t, t]), labels)
+        per_draw = (torch.cat([noise, noise]) - eps_hat).square().mean(-1).reshape(2, k, n).mean(1)
+        loss_expert, loss_agent = (v.reshape(*batch_shape, 1) for v in per_draw)
         return loss_expert, loss_agent
 
     def logit(self, x: torch.Tensor) -> torch.Tensor:
