@@ -105,3 +105,24 @@ def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> Non
     if method in ("drail", "edail-explore-only", "gail", "diffail"):
         assert saved["bias"] == 0.0
     assert saved["exploratory"] == (method in ("edail", "edail-explore-only"))
+
+
+@pytest.mark.parametrize("recipe,obs_dim,act_dim", [("edail_handrotate", 68, 20), ("edail_antreach", 132, 8)])
+def test_hand_and_ant_recipes_smoke_on_stand_in_demos(tmp_path: Path, recipe: str, obs_dim: int,
+                                                      act_dim: int) -> None:
+    """Their expert datasets are a later issue: this runs the recipe end to end on random stand-in pairs."""
+    import numpy as np
+    from edail_trl.data import save_demos
+
+    n = 300
+    rng = np.random.default_rng(0)
+    path = tmp_path / "stand_in.npz"
+    save_demos(path, observation=rng.normal(size=(n, obs_dim)).astype(np.float32),
+               action=rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+               next_observation=rng.normal(size=(n, obs_dim)).astype(np.float32),
+               done=np.zeros(n, bool), episode=np.zeros(n, np.int64), task=recipe.split("_")[1])
+    module = __import__(recipe)
+    cfg = parse_args(module.CONFIG, ["--preset", "smoke", "--output-dir", str(tmp_path), "--logger", "none",
+                                     "--progress", "false", "--demos", str(path), "--init-noise", "0.01"])
+    result = train(cfg)
+    assert set(result) >= {"eval/success_rate", "eval/return"}

@@ -24,7 +24,7 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
     """Fit the Gaussian actor to ``expert`` (raw observations) with ``BCLoss``; returns the last evaluation."""
     norm = demo_observation_norm(expert)  # fixed demo statistics, shared by the data and the eval env
     data = norm(expert.clone())
-    eval_env = make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000)
+    eval_env = make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000, init_noise=cfg.init_noise)
     eval_env = eval_env.append_transform(norm.clone()) if hasattr(eval_env, "append_transform") else eval_env
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
     actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,

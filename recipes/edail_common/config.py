@@ -32,6 +32,8 @@ class Config:
     # --- data -------------------------------------------------------------------------------------------
     demos: str | None = _f(None, "path of a demonstration .npz; default: the task's shipped dataset")
     demo_fraction: float = _f(0.01, "fraction of the demonstration pairs used (paper: 0.01 or 0.1)")
+    init_noise: float = _f(0.0, "uniform noise on initial states, train and eval (paper's Ant ablation: "
+                                "0.01 / 0.03 / 0.05)")
     # --- collection -------------------------------------------------------------------------------------
     num_envs: int = _f(8, "parallel training envs (reference: 32); frames_per_batch is split across them")
     frames_per_batch: int = _f(4096, "frames per PPO iteration (reference: 32 envs x 128 steps)")
@@ -95,6 +97,8 @@ class Config:
             raise ValueError(f"bias must be finite, got {self.bias}")
         if not 0.0 < self.demo_fraction <= 1.0:
             raise ValueError(f"demo_fraction must be in (0, 1], got {self.demo_fraction}")
+        if not (math.isfinite(self.init_noise) and self.init_noise >= 0.0):
+            raise ValueError(f"init_noise must be finite and >= 0, got {self.init_noise}")
         if not 0.0 <= self.tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",

@@ -115,9 +115,10 @@ def train(cfg: Config) -> dict[str, float]:
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
     vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
-    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed), vecnorm)
+    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise), vecnorm)
     eval_vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
-    eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000),
+    eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000,
+                                       init_noise=cfg.init_noise),
                               eval_vecnorm)
     obs_dim = train_env.observation_spec[OBS].shape[-1]
     act_dim = train_env.action_spec.shape[-1]

@@ -1,0 +1,17 @@
+"""EDAIL on AntReach (goal_prox AntGoal protocol): ``python recipes/edail_antreach.py``.
+
+Table I / reference Ant config: discriminator 1024 wide (3 hidden layers computed), lr 1e-3, b = 0.4,
+reward normalised by the discounted-return std; PPO 256 wide, 10 epochs, entropy 1e-3; 1e7 frames.
+Noisy-initial-state ablation (paper, 10 % data): ``--demo-fraction 0.1 --init-noise 0.03`` (0.01 / 0.03 / 0.05).
+Needs ``src/edail_trl/assets/demos/antreach.npz`` (or ``--demos PATH``).
+"""
+from edail_common import Config, parse_args, train
+
+CONFIG = Config(
+    task="antreach", total_frames=10_000_000, demo_fraction=0.01,
+    disc_hidden=1024, disc_depth=3, disc_lr=1e-3, bias=0.4, reward_norm=True,
+    ppo_hidden=256, ppo_epochs=10, entropy_coeff=1e-3,
+)
+
+if __name__ == "__main__":
+    train(parse_args(CONFIG))

@@ -1,0 +1,17 @@
+"""EDAIL on HandRotate (DRAIL easy ranges): ``python recipes/edail_handrotate.py``.
+
+Table I / reference Hand config: discriminator 128 wide at the shallow depth (Table I "3 layers" = 1 hidden
+layer computed), lr 1e-4, b = 0.4, no reward normalisation; PPO 64 wide, 5 epochs, entropy 1e-4; 5e6 frames.
+At 1 % the expert set (100 pairs) is smaller than the batch (128): batches are drawn with replacement.
+Needs ``src/edail_trl/assets/demos/handrotate.npz`` (or ``--demos PATH``).
+"""
+from edail_common import Config, parse_args, train
+
+CONFIG = Config(
+    task="handrotate", total_frames=5_000_000, demo_fraction=0.01,
+    disc_hidden=128, disc_depth=1, disc_lr=1e-4, bias=0.4, reward_norm=False,
+    ppo_hidden=64, ppo_epochs=5, entropy_coeff=1e-4,
+)
+
+if __name__ == "__main__":
+    train(parse_args(CONFIG))
