@@ -121,3 +121,23 @@ def test_fewer_pairs_than_the_batch_are_drawn_with_replacement(tmp_path: Path, c
     assert "expert batches are drawn with replacement" in capsys.readouterr().out
     assert np.isfinite(result["eval/return"])
 
+
+
+def test_non_finite_loss_stops_with_a_checkpoint(tmp_path: Path, monkeypatch) -> None:
+    from edail_trl.objectives import DiscriminatorLoss
+
+    original = DiscriminatorLoss.forward
+
+    def poisoned(self, td):
+        out = original(self, td)
+        out["loss_discriminator"] = out["loss_discriminator"] * float("nan")
+        return out
+
+    monkeypatch.setattr(DiscriminatorLoss, "forward", poisoned)
+    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+                              logger="none", progress=False)
+    with pytest.raises(FloatingPointError, match=r"non-finite disc/loss at 512 frames; state saved to .*"
+                                                 r"nonfinite\.pt"):
+        train(cfg)
+    assert (tmp_path / cfg.name / "nonfinite.pt").is_file()
+    assert not (tmp_path / cfg.name / "checkpoint.pt").exists()
