@@ -136,7 +136,7 @@ def test_non_finite_loss_stops_with_a_checkpoint(tmp_path: Path, monkeypatch) ->
     monkeypatch.setattr(DiscriminatorLoss, "forward", poisoned)
     cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
                               logger="none", progress=False)
-    with pytest.raises(FloatingPointError, match=r"non-finite disc/loss at 512 frames; state saved to .*"
+    with pytest.raises(FloatingPointError, match=r"non-finite disc/loss.* at 512 frames; state saved to .*"
                                                  r"nonfinite\.pt"):
         train(cfg)
     assert (tmp_path / cfg.name / "nonfinite.pt").is_file()
