@@ -1,0 +1,309 @@
+"""Reusable PPO update (not a training loop): GAE + stock ``ClipPPOLoss`` + Adam + lr decay.
+
+One :meth:`PPOUpdater.update` call = one PPO iteration of the reference (``rl-toolkit/rlf``,
+``shared/notes/reference-implementation.md`` §4):
+
+1. GAE (``torchrl.objectives.value.GAE``) is computed **once** on the full rollout
+   (``[*envs, T]``, time = last batch dim), with the critic *before* the update, like the
+   reference's ``compute_returns``. TorchRL's sota scripts recompute it every epoch; we do not.
+   GAE bootstraps through truncation (``("next","terminated")`` stops bootstrapping,
+   ``("next","done")`` only cuts the trace).
+2. The advantage is normalised **per rollout** (``(A - mean) / (std + 1e-5)``, reference
+   ``rollout_storage.py``), so ``ClipPPOLoss(normalize_advantage=False)``.
+3. ``epochs`` passes over ``num_minibatches`` minibatches drawn without replacement
+   (``drop_last``): a ``torch.randperm`` of the flat batch per epoch, indexed directly. This draws
+   exactly the minibatches of ``TensorDictReplayBuffer`` + ``SamplerWithoutReplacement(drop_last=True)``
+   (same permutations, same RNG consumption: the sampler draws the next epoch's permutation as soon as
+   one runs out, so ``epochs + 1`` per update), without the buffer's copy and sampling overhead; only
+   the entries the loss reads are indexed (see docs/benchmarks.md).
+4. loss = ``loss_objective + loss_critic + loss_entropy``; grad-norm clip ``max_grad_norm``
+   on all actor + critic parameters; Adam step.
+5. The learning rate decays linearly: update ``k`` (0-based) uses ``lr * (1 - k / total_updates)``
+   (reference ``update_linear_schedule``). ``total_updates=None`` keeps it constant.
+
+ClipPPOLoss semantics worth knowing (torchrl 0.14, ``objectives/ppo.py``):
+
+* ``loss_critic_type="l2"`` is ``F.mse_loss`` = ``(V - V_targ)²`` (no ½), and ``loss_critic =
+  critic_coeff * that``. The reference computes ``0.5 * max(unclipped, clipped)`` and multiplies by
+  ``value_loss_coef = 0.5``, i.e. ``0.25 * (V - V_targ)²``: hence the default ``critic_coeff=0.25``.
+  (SB3's ``vf_coef=0.5`` on ``F.mse_loss`` is ``critic_coeff=0.5``.)
+* ``clip_value=0.2`` gives the reference's clipped value loss ``max((V-R)², (V_old + clip(V-V_old,
+  ±0.2) - R)²)``; ``V_old`` is the ``"state_value"`` that GAE writes into the batch.
+* ``loss_entropy = -entropy_coeff * entropy`` (analytic entropy for ``IndependentNormal``).
+
+Adam ``eps`` defaults to the reference's ``1e-12`` (``base_net_algo.py``); torch's default
+(1e-8) or SB3's (1e-5) make no practical difference at these gradient scales, and the expert
+recipe passes SB3's 1e-5 because it copies SB3's PPO defaults.
+
+Example (Pendulum, 256 frames):
+    >>> import torch
+    >>> from torchrl.envs import GymEnv
+    >>> from torchrl.collectors import Collector
+    >>> from edail_trl.policies import make_actor_critic
+    >>> env = GymEnv("Pendulum-v1")
+    >>> actor, critic = make_actor_critic(3, 1, action_spec=env.action_spec)
+    >>> batch = next(iter(Collector(env, actor, frames_per_batch=256, total_frames=256,
+    ...                             auto_register_policy_transforms=False)))
+    >>> ppo = PPOUpdater(actor, critic, epochs=2, num_minibatches=4, total_updates=10)
+    >>> metrics = ppo.update(batch)
+    >>> sorted(metrics)[:3]
+    ['clip_fraction', 'entropy', 'explained_variance']
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterator
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+__all__ = ["PPOUpdater", "RunningReturnScaler"]
+
+_METRIC_KEYS = (
+    "loss_objective",
+    "loss_critic",
+    "loss_entropy",
+    "entropy",
+    "kl_approx",
+    "clip_fraction",
+    "value_clip_fraction",
+    "explained_variance",
+)
+
+
+class PPOUpdater:
+    """PPO update component (see the module docstring for the exact procedure).
+
+    Args:
+        actor: ``ProbabilisticActor`` writing ``action`` / ``action_log_prob`` (see
+            :func:`edail_trl.policies.make_actor_critic`).
+        critic: ``ValueOperator`` writing ``state_value``.
+
+    Keyword Args:
+        lr: initial Adam learning rate. Reference: 1e-4; SB3 MuJoCo default: 3e-4.
+        total_updates: number of :meth:`update` calls over which lr decays linearly to 0
+            (``None``: constant lr).
+        epochs, num_minibatches: PPO epochs and minibatches per epoch (reference: 4 × 32).
+        clip_epsilon: ratio clip (0.2).
+        entropy_coeff: entropy bonus weight (reference Hopper/Walker: 1e-3).
+        critic_coeff: ClipPPOLoss ``critic_coeff`` (0.25 = reference 0.5·0.5·MSE).
+        clip_value: value-loss clip range (reference: 0.2; ``None`` disables).
+        loss_critic_type: ``"l2"`` (reference), ``"smooth_l1"`` or ``"l1"``.
+        gamma, lmbda: discount and GAE λ.
+        max_grad_norm: grad-norm clip (``None`` disables).
+        adam_eps: Adam epsilon (reference 1e-12).
+        normalize_advantage: per-rollout advantage normalisation.
+        reward_key: reward entry read under ``"next"`` by GAE and the loss.
+    """
+
+    def __init__(
+        self,
+        actor: nn.Module,
+        critic: nn.Module,
+        *,
+        lr: float = 1e-4,
+        total_updates: int | None = None,
+        epochs: int = 4,
+        num_minibatches: int = 32,
+        clip_epsilon: float = 0.2,
+        entropy_coeff: float = 0.0,
+        critic_coeff: float = 0.25,
+        clip_value: float | None = 0.2,
+        loss_critic_type: str = "l2",
+        gamma: float = 0.99,
+        lmbda: float = 0.95,
+        max_grad_norm: float | None = 0.5,
+        adam_eps: float = 1e-12,
+        normalize_advantage: bool = True,
+        reward_key: NestedKey = "reward",
+    ) -> None:
+        self.actor, self.critic = actor, critic
+        self.epochs, self.num_minibatches = int(epochs), int(num_minibatches)
+        self.max_grad_norm = max_grad_norm
+        self.normalize_advantage = normalize_advantage
+        self.total_updates = total_updates
+        self.loss = ClipPPOLoss(
+            actor,
+            critic,
+            clip_epsilon=clip_epsilon,
+            entropy_bonus=True,  # with coeff 0 the entropy is still logged, loss_entropy is 0
+            entropy_coeff=float(entropy_coeff),
+            critic_coeff=critic_coeff,
+            loss_critic_type=loss_critic_type,
+            normalize_advantage=False,
+            clip_value=clip_value,
+            # The loss then calls actor/critic directly instead of swapping their parameters in and out
+            # with ``to_module`` on every call: same parameter objects (same order, so optimiser
+            # checkpoints are interchangeable), same numbers, ~5 % less time per minibatch.
+            functional=False,
+        )
+        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=critic)
+        if reward_key != "reward":
+            self.loss.set_keys(reward=reward_key)
+            self.gae.set_keys(reward=reward_key)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr, eps=adam_eps, foreach=True)
+        if total_updates is None:
+            factor = lambda k: 1.0  # noqa: E731
+        else:
+            n = max(int(total_updates), 1)
+            factor = lambda k: max(1.0 - k / n, 0.0)  # noqa: E731
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, factor)
+        self.num_updates = 0
+        tk = self.loss.tensor_keys
+        # entries ClipPPOLoss.forward reads (the ("next", ...) in_keys only feed its own value estimator,
+        # which is not used: the advantage is computed beforehand)
+        self._loss_keys = list(dict.fromkeys(
+            [*actor.in_keys, *critic.in_keys, tk.action, tk.sample_log_prob, tk.advantage, tk.value_target,
+             tk.value]))
+
+    # ------------------------------------------------------------------ helpers
+    def parameters(self):
+        """Parameters optimised (actor + critic, as seen by the loss)."""
+        return self.loss.parameters()
+
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
+    def minibatch_indices(self, n: int) -> Iterator[list[torch.Tensor]]:
+        """Yields, per epoch, the index tensors of its ``n // (n // num_minibatches)`` minibatches.
+
+        Same permutations, drawn at the same points, as ``SamplerWithoutReplacement(drop_last=True)``
+        iterated ``epochs`` times from empty: one ``torch.randperm(n)`` before the first minibatch and one
+        each time an epoch runs out (also after the last one), so ``epochs + 1`` per update.
+        """
+        mb = n // self.num_minibatches
+        if mb < 1:
+            raise ValueError(f"batch of {n} frames is smaller than num_minibatches={self.num_minibatches}")
+        perm = torch.randperm(n)
+        for _ in range(self.epochs):
+            yield list(perm[: n // mb * mb].split(mb))
+            perm = torch.randperm(n)
+
+    @torch.no_grad()
+    def compute_advantage(self, batch: TensorDictBase) -> TensorDictBase:
+        """GAE on the full rollout (in place) + per-rollout advantage normalisation."""
+        self.gae(batch)
+        if self.normalize_advantage:
+            adv = batch.get("advantage")
+            batch.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-5))
+        return batch
+
+    # ------------------------------------------------------------------ update
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """One PPO iteration on ``batch`` (collector output, ``[*envs, T]``); returns detached metrics.
+
+        Metrics: means over minibatches of ``loss_objective``, ``loss_critic``, ``loss_entropy``,
+        ``entropy``, ``kl_approx``, ``clip_fraction``,
+        ``value_clip_fraction`` (when value clipping is on), ``explained_variance``, ``grad_norm``;
+        plus ``explained_variance_pre`` (critic before the update, whole batch), ``lr`` (used for this
+        update), ``value_target_mean`` and ``num_updates``.
+        """
+        batch = batch.exclude("advantage", "value_target", "state_value", ("next", "state_value"))
+        self.compute_advantage(batch)
+        with torch.no_grad():
+            v, tgt = batch.get("state_value"), batch.get("value_target")
+            ev_pre = 1.0 - (tgt - v).var() / (tgt.var() + 1e-8)
+        lr_used = self.lr
+        flat = batch.select(*self._loss_keys, strict=False).reshape(-1)
+        sums: dict[str, float] = {}
+        count = 0
+        params = list(self.loss.parameters())
+        for epoch in self.minibatch_indices(flat.numel()):
+            for idx in epoch:
+                out = self.loss(flat[idx])
+                loss = out["loss_objective"] + out.get("loss_critic", 0.0) + out.get("loss_entropy", 0.0)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    gn = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+                else:
+                    gn = torch.nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
+                self.optimizer.step()
+                for k in _METRIC_KEYS:
+                    if k in out.keys():
+                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+                count += 1
+        self.scheduler.step()
+        self.num_updates += 1
+        metrics = {k: s / max(count, 1) for k, s in sums.items()}
+        metrics.update(
+            explained_variance_pre=float(ev_pre),
+            lr=lr_used,
+            value_target_mean=float(tgt.mean()),
+            num_updates=float(self.num_updates),
+        )
+        return metrics
+
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Optimiser + scheduler + update counter (network weights live in actor/critic)."""
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.num_updates = int(state["num_updates"])
+
+
+class RunningReturnScaler:
+    """SB3 ``VecNormalize``-style reward scaling: ``r / sqrt(Var[R] + eps)``, clipped to ±``clip``.
+
+    ``R`` is the running discounted return per env (``R ← γ·R·(1-done) + r``), its variance a
+    running (Chan/parallel) estimate over all steps seen. No mean is subtracted. Works on
+    collector batches ``[*envs, T, 1]`` (time = dim -2 of the reward). The reference's
+    ``--drail-reward-norm`` is the same thing without the clip (``clip=None``).
+
+    >>> s = RunningReturnScaler(gamma=0.99)
+    >>> r = torch.ones(2, 5, 1); d = torch.zeros(2, 5, 1, dtype=torch.bool)
+    >>> s(r, d).shape
+    torch.Size([2, 5, 1])
+    """
+
+    def __init__(self, gamma: float = 0.99, eps: float = 1e-8, clip: float | None = 10.0) -> None:
+        self.gamma, self.eps, self.clip = gamma, eps, clip
+        self.ret: torch.Tensor | None = None
+        self.mean = torch.zeros((), dtype=torch.float64)
+        self.var = torch.ones((), dtype=torch.float64)
+        self.count = torch.full((), 1e-4, dtype=torch.float64)
+
+    @torch.no_grad()
+    def __call__(self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True) -> torch.Tensor:
+        r = reward.squeeze(-1).to(torch.float64)  # [*E, T]
+        d = done.squeeze(-1)
+        if self.ret is None or self.ret.shape != r.shape[:-1]:
+            self.ret = torch.zeros(r.shape[:-1], dtype=torch.float64)
+        rets = torch.empty_like(r)
+        ret = self.ret
+        for t in range(r.shape[-1]):
+            ret = ret * self.gamma + r[..., t]
+            rets[..., t] = ret
+            ret = ret * (~d[..., t]).to(ret.dtype)
+        self.ret = ret
+        if update:
+            self._update(rets.reshape(-1))
+        out = r / torch.sqrt(self.var + self.eps)
+        if self.clip is not None:
+            out = out.clamp(-self.clip, self.clip)
+        return out.to(reward.dtype).unsqueeze(-1)
+
+    def _update(self, x: torch.Tensor) -> None:
+        bm, bv, bc = x.mean(), x.var(unbiased=False), x.numel()
+        delta, tot = bm - self.mean, self.count + bc
+        m2 = self.var * self.count + bv * bc + delta**2 * self.count * bc / tot
+        self.mean, self.var, self.count = self.mean + delta * bc / tot, m2 / tot, tot
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean, "var": self.var, "count": self.count, "ret": self.ret}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.mean, self.var, self.count, self.ret = state["mean"], state["var"], state["count"], state["ret"]
