@@ -255,7 +255,7 @@ def test_train_expert_smoke_and_resume(tmp_path):
     mod = _load_recipe()
     out, ckpt = tmp_path / "hopper.pt", tmp_path / "hopper_last.pt"
     common = ["--task", "hopper", "--num-envs", "4", "--frames-per-batch", "1024", "--epochs", "2",
-              "--num-minibatches", "4", "--eval-every", "2048", "--eval-episodes", "2",
+              "--num-minibatches", "4", "--eval-every", "2048", "--eval-episodes", "2", "--confirm-episodes", "2",
               "--out", str(out), "--ckpt", str(ckpt)]
     res = mod.main(common + ["--total-frames", "2048"])
     assert res["frames"] == 2048 and out.exists() and ckpt.exists()
@@ -270,6 +270,10 @@ def test_train_expert_smoke_and_resume(tmp_path):
     rows = list(csv.DictReader(open(out.with_suffix(".log.csv"))))
     assert [int(r["frames"]) for r in rows] == [2048, 4096]
     assert build_policy(load_expert_state(out)) is not None
+    # a resumable checkpoint can be exported as an expert file
+    exp = tmp_path / "exported.pt"
+    res3 = mod.main(["--task", "hopper", "--export-from", str(ckpt), "--out", str(exp), "--eval-episodes", "2"])
+    assert res3["falls"] <= 2 and load_rl_expert(exp).metadata["frames"] == 4096
 
 
 def test_make_rl_demos_writes_contract_npz(tmp_path):

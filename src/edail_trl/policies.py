@@ -72,7 +72,7 @@ class GaussianPolicyNet(nn.Module):
 
     >>> net = GaussianPolicyNet(4, 2, hidden=8)
     >>> loc, scale = net(torch.zeros(3, 4))
-    >>> loc.shape, scale.shape, float(scale[0, 0])
+    >>> loc.shape, scale.shape, float(scale[0, 0].detach())
     (torch.Size([3, 2]), torch.Size([3, 2]), 1.0)
     """
 
