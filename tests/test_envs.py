@@ -147,3 +147,31 @@ def test_init_noise_perturbs_initial_state():
         noisy = make_gym_env(task, init_noise=0.05).reset(seed=5)[0]
         delta = abs(noisy[idx] - clean[idx]).max()
         assert 1e-4 < delta < 0.2, (task, delta)
+
+
+def test_diverged_simulation_ends_the_episode_with_finite_values() -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    from edail_trl.envs._wrappers import FiniteObservationGuard
+
+    class Diverging(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            self.t = 0
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            self.t += 1
+            obs = np.full(2, np.nan if self.t == 3 else float(self.t), np.float32)
+            return obs, 1.0, False, False, {}
+
+    env = FiniteObservationGuard(Diverging())
+    env.reset()
+    env.step(0.0)
+    env.step(0.0)
+    obs, reward, terminated, truncated, info = env.step(0.0)
+    assert np.array_equal(obs, [2.0, 2.0]) and reward == 0.0 and truncated and not terminated
+    assert info["unstable"] and env.unstable_episodes == 1

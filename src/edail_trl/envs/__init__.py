@@ -28,6 +28,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from edail_trl.envs._torchrl import picklable_factory, wrap_gym
+from edail_trl.envs._wrappers import FiniteObservationGuard
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ def make_gym_env(task: str, *, init_noise: float = 0.0, **options) -> gym.Env:
     """
     spec = task_spec(task)
     module = importlib.import_module(spec.module)  # lazy: hand_rotate / ant_reach may not exist yet
-    return module.make_gym_env(init_noise=init_noise, **spec.kwargs, **options)
+    return FiniteObservationGuard(module.make_gym_env(init_noise=init_noise, **spec.kwargs, **options))
 
 
 def make_env(

@@ -106,3 +106,40 @@ class StickySuccess(gym.Wrapper):
         self._success = self._success or hit
         terminated = bool(terminated) or (self.end_on_success and hit)
         return self._flatten(obs), float(reward), terminated, bool(truncated), success_info(self._success)
+
+
+class FiniteObservationGuard(gym.Wrapper):
+    """Ends an episode whose simulation diverged instead of letting NaN/Inf leak into the learner.
+
+    MuJoCo can go unstable (``Nan, Inf or huge value in QACC``); its next observation is then non-finite, and
+    one such row poisons every statistic it touches (the shared observation normaliser first). On a
+    non-finite observation or reward this wrapper returns the last finite observation, reward 0 and
+    ``truncated=True`` (so the env is reset, and GAE bootstraps as at a time limit), with
+    ``info["unstable"] = True``; ``self.unstable_episodes`` counts these.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> env = FiniteObservationGuard(gym.make("Pendulum-v1"))
+        >>> _ = env.reset(seed=0)
+        >>> env.unstable_episodes
+        0
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.unstable_episodes = 0
+        self._last_obs: np.ndarray | None = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._last_obs = obs
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if np.all(np.isfinite(obs)) and np.isfinite(reward):
+            self._last_obs = obs
+            return obs, reward, terminated, truncated, info
+        self.unstable_episodes += 1
+        info = dict(info, unstable=True)
+        return self._last_obs, 0.0, False, True, info
