@@ -378,3 +378,20 @@ def test_reward_map_errors():
         AsymmetricReward(0.4, reward_map="gail")
     with pytest.raises(TypeError, match="name or a callable"):
         AsymmetricReward(reward_map=3)
+
+
+def test_exploratory_split_restored_with_contents_can_sample() -> None:
+    import torch
+    from tensordict import TensorDict
+    from edail_trl.transforms import ExploratorySplit
+
+    split = ExploratorySplit(tau_min=0.5, capacity=8)
+    td = TensorDict(observation=torch.randn(6, 3), action=torch.randn(6, 2), disc_logit=torch.full((6, 1), 5.0),
+                    batch_size=[6])
+    split(td)
+    restored = ExploratorySplit(tau_min=0.5, capacity=8)
+    restored.load_state_dict(split.state_dict())
+    assert len(restored) == 6
+    sample = restored.sample(4)
+    assert sample["observation"].shape == (4, 3)
+    assert torch.equal(restored.contents()["observation"], split.contents()["observation"])

@@ -363,6 +363,11 @@ class ExploratorySplit(Transform):
 
     def set_extra_state(self, state: dict) -> None:
         self._buffer.load_state_dict(state["buffer"])
+        storage = self._buffer.storage
+        if getattr(storage, "device", None) == "auto" and getattr(storage, "initialized", False):
+            # a lazily-placed storage restored with contents keeps the placeholder "auto": pin it to the
+            # contents' device, or sampling from the restored buffer fails
+            storage.device = storage._storage.device
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tau={self.tau:.4f}, tau_min={self.tau_min}, size={len(self)}/"
