@@ -60,13 +60,16 @@ def test_other_recipes_smoke(tmp_path: Path, recipe: str) -> None:
 
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
-    full = smoke(tmp_path / "full", total_frames=2048, checkpoint_interval=1024, keep_checkpoints=True)
+    # tau_min = 0: every agent pair is exploratory, so the checkpoint holds a non-empty buffer to restore
+    full = smoke(tmp_path / "full", total_frames=2048, checkpoint_interval=1024, keep_checkpoints=True,
+                 tau_min=0.0)
     train(full)
     reference = strip_timing(rows(tmp_path / "full" / full.name))
     ckpt = tmp_path / "full" / full.name / "checkpoint_1024.pt"
     resumed_cfg = parse_args(Config(), ["--resume", str(ckpt), "--output-dir", str(tmp_path / "resumed")])
     assert resumed_cfg.total_frames == 2048 and resumed_cfg.seed == full.seed
     train(resumed_cfg)
+    assert next(r for r in reference if r["frames"] == 1024)["disc/buffer_size"] > 0
     resumed = strip_timing(rows(tmp_path / "resumed" / full.name))
     after = [r for r in reference if r["frames"] > 1024]
     assert [r for r in resumed if r["frames"] > 1024] == after and after
