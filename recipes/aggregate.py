@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plot_curves import aggregate, read_curve
+from plot_curves import aggregate, read_curve, save_figure
 
 RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
 DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
@@ -177,15 +177,7 @@ def plot_task(runs: list[RunData], metric: str, out: Path, title: str) -> None:
         grid, mean, std = aggregate([(r.frames, r.values) for r in members if not r.offline])
         (line,) = ax.plot(grid, mean * scale, label=label)
         ax.fill_between(grid, (mean - std) * scale, (mean + std) * scale, color=line.get_color(), alpha=0.25)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("success rate (%)" if scale == 100.0 else "return")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save_figure(fig, ax, out, ylabel="success rate (%)" if scale == 100.0 else "return", title=title)
 
 
 def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | None = None,

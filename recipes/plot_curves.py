@@ -50,9 +50,16 @@ def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None)
         grid, mean, std = aggregate(curves)
         ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' * (len(curves) > 1)})")
         ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
+    save_figure(fig, ax, out, ylabel=metric, title=title or metric)
+
+
+def save_figure(fig, ax, out: Path, *, ylabel: str, title: str) -> None:
+    """Label the learning-curve axes (x = environment steps), add the legend and write ``out`` as PNG."""
+    import matplotlib.pyplot as plt
+
     ax.set_xlabel("environment steps")
-    ax.set_ylabel(metric)
-    ax.set_title(title or metric)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
