@@ -15,6 +15,8 @@ from .methods import METHODS as _METHOD_TABLE
 
 METHODS = tuple(_METHOD_TABLE)
 LOGGERS = ("wandb", "csv", "none")
+# sync: the reference (one in-process Collector); the other two are opt-in speed modes (docs/benchmarks.md)
+COLLECTORS = ("sync", "multisync", "async")
 
 
 def _f(default: Any, note: str, **kw: Any) -> Any:
@@ -37,6 +39,11 @@ class Config:
     # --- collection -------------------------------------------------------------------------------------
     num_envs: int = _f(8, "parallel training envs (reference: 32); frames_per_batch is split across them")
     frames_per_batch: int = _f(4096, "frames per PPO iteration (reference: 32 envs x 128 steps)")
+    collector: str = _f("sync", "sync: in-process Collector (reference, bit-reproducible); multisync: collector_workers "
+                                "processes step num_envs/workers envs each, same policy per batch; async: the next batch "
+                                "is collected during the update (policy lag); see docs/benchmarks.md",
+                        choices=COLLECTORS)
+    collector_workers: int = _f(2, "worker processes of the multisync / async collectors")
     # --- discriminator (DRAIL diffusion classifier) -----------------------------------------------------
     disc_hidden: int = _f(1024, "width of the denoiser MLP (Table I 'D Hidden Dim')")
     disc_depth: int = _f(3, "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see docs/concepts.md)")
@@ -110,6 +117,12 @@ class Config:
         if self.frames_per_batch % self.num_envs:
             raise ValueError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
                              f"num_envs ({self.num_envs})")
+        if self.collector_workers <= 0:
+            raise ValueError(f"collector_workers must be positive, got {self.collector_workers}")
+        if self.collector == "multisync" and (self.num_envs % self.collector_workers
+                                              or self.num_envs // self.collector_workers < 2):
+            raise ValueError(f"collector 'multisync' splits num_envs ({self.num_envs}) over collector_workers "
+                             f"({self.collector_workers}): it must be a multiple with at least 2 envs per worker")
         for f in fields(self):
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:

@@ -11,6 +11,7 @@ One iteration, top to bottom:
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -21,7 +22,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs import TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
@@ -100,6 +101,152 @@ def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.o
     return result
 
 
+@dataclasses.dataclass
+class Components:
+    """What one iteration's update uses (built by :func:`build_components`; checkpointed by :meth:`stateful`)."""
+
+    actor: Any
+    critic: Any
+    disc: Any
+    disc_loss: DiscriminatorLoss
+    disc_optim: torch.optim.Optimizer
+    split: ExploratorySplit
+    reward: AsymmetricReward
+    ppo: PPOUpdater
+
+    def stateful(self) -> dict[str, Any]:
+        return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
+                "disc_optim": self.disc_optim, "split": self.split, "reward": self.reward}
+
+
+def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
+    """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
+    method = METHODS[cfg.method]
+    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                      action_spec=action_spec)
+    disc = build_discriminator(method, cfg, obs_dim, act_dim)
+    disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
+    disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
+    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
+    reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
+                              gamma=cfg.gamma)
+    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
+    ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
+                     clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
+                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations)
+    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo)
+
+
+def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
+                     vecnorm: VecNormV2) -> tuple[dict[str, float], dict[str, float]]:
+    """Steps 2-5 of one iteration on a collected ``batch`` (modified in place: ``disc_logit``, the split's
+    mask, the IL reward). Returns the metrics and the phase timings (``time/disc_s``, ``time/reward_s``,
+    ``time/ppo_s``). Shared by :func:`train` and ``benchmarks/throughput.py``."""
+    t1 = time.perf_counter()
+    # 2-3. discriminator update, tau
+    metrics = update_discriminator(cfg, comps.disc_loss, comps.disc_optim, expert,
+                                   batch.reshape(-1).select(OBS, ACT), comps.split, vecnorm)
+    t2 = time.perf_counter()
+    # 4. D once per pair -> split and reward
+    with torch.no_grad():
+        comps.disc(batch)
+        if cfg.exploratory:
+            comps.split(batch)
+        comps.reward(batch)
+    t3 = time.perf_counter()
+    # 5. PPO
+    metrics.update({f"ppo/{k}": v for k, v in comps.ppo.update(batch).items()})
+    t4 = time.perf_counter()
+    return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
+
+
+def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
+                   stats: TensorDictBase | None = None, lock: Any = None) -> TransformedEnv:
+    """The training env: ``make_env`` + ``VecNormV2`` on the observation (one set of stats for all envs).
+
+    ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
+    build their env with this module-level function, so every worker updates the same statistics).
+    """
+    vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True, shared_data=stats, lock=lock)
+    return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), vecnorm)
+
+
+def share_vecnorm_stats(vecnorm: VecNormV2) -> TensorDictBase:
+    """Move ``vecnorm``'s statistics (as they are: zeros until the first reset) to shared memory; return them.
+
+    The main process keeps reading the live values (expert normalisation, evaluation, checkpoints) while
+    the collector workers update them.
+    """
+    if not bool(vecnorm.initialized):
+        raise RuntimeError("share_vecnorm_stats: the VecNormV2 has no statistics yet (attach it to the env first)")
+    stats = TensorDict(loc=vecnorm._loc, var=vecnorm._var, count=vecnorm._count).clone().share_memory_()
+    vecnorm.load_state_dict({"initialized": torch.tensor(True),
+                             "_extra_state": stats.flatten_keys(VecNormV2.SEP).to_dict()})
+    return stats
+
+
+def load_vecnorm_state(vecnorm: VecNormV2, state: dict[str, Any]) -> None:
+    """``vecnorm.load_state_dict(state)``, but in place when the statistics are shared with collector workers
+    (``VecNormV2.set_extra_state`` would replace the shared tensors by the checkpoint's)."""
+    if not (bool(vecnorm.initialized) and vecnorm._stats_are_shared()):
+        vecnorm.load_state_dict(state)
+        return
+    saved = TensorDict(state["_extra_state"]).unflatten_keys(VecNormV2.SEP)
+    TensorDict(loc=vecnorm._loc, var=vecnorm._var, count=vecnorm._count).update_(saved)
+
+
+def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: VecNormV2) -> Any:
+    """The training collector of ``cfg.collector`` (batches ``[num_envs, frames_per_batch / num_envs]``).
+
+    * ``"sync"`` (default): ``Collector(train_env, actor)`` in this process, the reference's behaviour.
+    * ``"multisync"``: ``MultiSyncCollector`` of ``collector_workers`` processes with ``num_envs / workers``
+      envs each, concatenated along the env dim. The workers wait while the main process updates, so every
+      batch is collected by the current policy, as in ``"sync"``.
+    * ``"async"``: ``MultiAsyncCollector`` of ``collector_workers`` processes with ``num_envs`` envs each:
+      a worker starts its next batch as soon as it has handed one over, so collection overlaps the update.
+      The policy's weights are in shared memory: the first part of a batch is collected while the previous
+      update is still changing them (every stored ``action_log_prob`` is the one of the weights that acted).
+
+    Both multi-process modes build ``train_env``'s envs in the workers instead (``train_env`` is closed
+    here; it served for the specs) and share ``vecnorm``'s statistics with them. Their step order across
+    processes is the OS scheduler's, so they are not bit-reproducible.
+    """
+    if cfg.collector == "sync":
+        return Collector(train_env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
+                         auto_register_policy_transforms=False)
+    stats = share_vecnorm_stats(vecnorm)
+    train_env.close()
+    workers = cfg.collector_workers
+    per_worker = cfg.num_envs // workers if cfg.collector == "multisync" else cfg.num_envs
+    env_kwargs = [dict(task=cfg.task, num_envs=per_worker, seed=cfg.seed + i * per_worker,
+                       init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock) for i in range(workers)]
+    # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
+    # function itself is cloudpickled, which would copy tensors bound into it.
+    common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
+                  num_threads=cfg.threads, auto_register_policy_transforms=False)
+    if cfg.collector == "multisync":
+        return MultiSyncCollector([make_train_env] * workers, actor, cat_results=0, **common)
+    return MultiAsyncCollector([make_train_env] * workers, actor, **common)
+
+
+def close_collector(collector: Any) -> None:
+    """``collector.shutdown()``, then the shutdown of its weight-sync schemes (torchrl 0.14.1 leaves the
+    multi-process collectors' ``SharedMemWeightSyncScheme`` to ``__del__``, which then hangs the interpreter
+    at exit while starting a queue thread)."""
+    collector.shutdown()
+    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+        scheme.shutdown()
+
+
+def reseed_collector(cfg: Config, collector: Any, seed: int, *, running: bool) -> None:
+    """``collector.set_seed(seed); collector.reset()``, except for a running ``"async"`` collector, whose
+    workers are mid-batch (its runs are not reproducible anyway)."""
+    if running and cfg.collector == "async":
+        return
+    collector.set_seed(seed)
+    collector.reset()
+
+
 def train(cfg: Config) -> dict[str, float]:
     """Train with ``cfg``; returns the last evaluation's metrics."""
     cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
@@ -136,34 +283,21 @@ def train(cfg: Config) -> dict[str, float]:
         return train_bc(cfg, run_dir, expert)
 
     # --- components ----------------------------------------------------------------------------------
-    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
-                                      action_spec=train_env.action_spec)
-    disc = build_discriminator(method, cfg, obs_dim, act_dim)
-    disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
-    disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
-    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
-    reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
-                              gamma=cfg.gamma)
-    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
-    ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
-                     clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
-                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations)
-    stateful = {"actor": actor, "critic": critic, "ppo": ppo, "disc": disc, "disc_optim": disc_optim,
-                "split": split, "reward": reward}
+    comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
+    actor, split = comps.actor, comps.split
+    stateful = comps.stateful()
 
     frames, iteration = 0, 0
-    collector = Collector(train_env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
-                          auto_register_policy_transforms=False)
+    collector = make_collector(cfg, train_env, actor, vecnorm)
     if ckpt is not None:
         for key, obj in stateful.items():
             obj.load_state_dict(ckpt[key])
-        vecnorm.load_state_dict(ckpt["vecnorm"])
+        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
         frames, iteration = ckpt["frames"], ckpt["iteration"]
     # Envs restart at every checkpoint boundary with a seed derived from it, so a resumed run collects
     # exactly what the uninterrupted run collects (see docs/recipes.md).
     boundary = frames // cfg.checkpoint_interval if cfg.checkpoint_interval else 0
-    collector.set_seed(cfg.seed + boundary * ENV_SEED_STRIDE)
-    collector.reset()
+    reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=False)
     if ckpt is not None:
         torch.set_rng_state(ckpt["rng"])
 
@@ -181,7 +315,7 @@ def train(cfg: Config) -> dict[str, float]:
         save_checkpoint(path, state)
 
     def run_eval() -> dict[str, float]:
-        eval_vecnorm.load_state_dict(vecnorm.state_dict())
+        eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
         eval_vecnorm.freeze()
         # Evaluation depends only on (seed, frames, policy): it must not shift the training RNG stream, and a
         # resumed run must evaluate exactly as the uninterrupted one.
@@ -201,19 +335,8 @@ def train(cfg: Config) -> dict[str, float]:
             frames += batch.numel()
             iteration += 1
             t1 = time.perf_counter()
-            # 2-3. discriminator update, tau
-            metrics = update_discriminator(cfg, disc_loss, disc_optim, expert, batch.reshape(-1).select(OBS, ACT),
-                                           split, vecnorm)
-            t2 = time.perf_counter()
-            # 4. D once per pair -> split and reward
-            with torch.no_grad():
-                disc(batch)
-                if cfg.exploratory:
-                    split(batch)
-                reward(batch)
-            t3 = time.perf_counter()
-            # 5. PPO
-            metrics.update({f"ppo/{k}": v for k, v in ppo.update(batch).items()})
+            # 2-5. discriminator update, tau, D once -> split and reward, PPO
+            metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm)
             t4 = time.perf_counter()
             bad = [k for k, v in metrics.items() if k.startswith(("disc/loss", "ppo/loss")) and not math.isfinite(v)]
             if bad:  # stop before a broken state can overwrite checkpoint.pt
@@ -229,8 +352,7 @@ def train(cfg: Config) -> dict[str, float]:
                             "disc/d_batch": d.mean().item(),
                             "reward/mean": batch["next", "reward"].mean().item(),
                             "reward/std": batch["next", "reward"].std().item(),
-                            "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0,
-                            "time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3})
+                            "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
             if next_eval is not None and frames >= next_eval:
                 last_eval, last_eval_frames = run_eval(), frames
                 metrics.update(last_eval)
@@ -241,8 +363,7 @@ def train(cfg: Config) -> dict[str, float]:
                 checkpoint(run_dir / "checkpoint.pt")
                 if cfg.keep_checkpoints:
                     checkpoint(run_dir / f"checkpoint_{frames}.pt")
-                collector.set_seed(cfg.seed + boundary * ENV_SEED_STRIDE)
-                collector.reset()
+                reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
             _advance(bar, batch.numel(), metrics, last_eval)
         if stop.requested:
             checkpoint(run_dir / "checkpoint.pt")
@@ -256,7 +377,7 @@ def train(cfg: Config) -> dict[str, float]:
         stop.restore()
         if bar is not None:
             bar.close()
-        collector.shutdown()
+        close_collector(collector)
         eval_env.close()
         if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
             logger.experiment.finish()
