@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from edail_trl.data import load_demos, read_demos, validate_demos
 from edail_trl.envs import make_env
