@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 
+import numpy as np
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
@@ -175,3 +176,21 @@ def test_diverged_simulation_ends_the_episode_with_finite_values() -> None:
     obs, reward, terminated, truncated, info = env.step(0.0)
     assert np.array_equal(obs, [2.0, 2.0]) and reward == 0.0 and truncated and not terminated
     assert info["unstable"] and env.unstable_episodes == 1
+
+
+def test_fetchpush_lean_observation_matches_gymnasium_robotics():
+    """The lean ``_get_obs`` keeps exactly the 13 entries the DRAIL observation uses, bit for bit."""
+    from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
+
+    from edail_trl.envs.fetch_push import DRAILFetchPushEnv
+
+    env = DRAILFetchPushEnv()
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        env.step(rng.uniform(-1, 1, 4))
+        lean, full = env._get_obs(), MujocoFetchPushEnv._get_obs(env)
+        np.testing.assert_array_equal(lean["observation"][:13], full["observation"][:13])
+        np.testing.assert_array_equal(lean["achieved_goal"], full["achieved_goal"])
+        np.testing.assert_array_equal(lean["desired_goal"], full["desired_goal"])
+    env.close()
