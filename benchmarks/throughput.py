@@ -5,7 +5,7 @@ them alike:
 
 (a) ``raw``: the task's gymnasium env stepped with random actions (no TorchRL, no policy), one env;
 (b) ``collect``: the loop's collection path alone: ``make_collector`` of ``recipes/edail_common/loop.py``
-    (training env + VecNormV2 + the PPO actor) for ``--collector``;
+    (training env + StableVecNorm + the PPO actor) for ``--collector``;
 (c) ``ppo``: the loop with plain PPO on the env reward: collection + ``PPOUpdater.update`` (no discriminator
     update, no D evaluation / split / asymmetric reward);
 (d) ``edail``: the full loop: collection + ``imitation_update`` of loop.py (discriminator update, tau,
@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
 import torch  # noqa: E402
-from torchrl.envs import TransformedEnv, VecNormV2  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
 
 from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
 from edail_common.loop import (  # noqa: E402
@@ -51,6 +51,7 @@ from edail_common.loop import (  # noqa: E402
 from edail_common.methods import apply_method  # noqa: E402
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.envs import make_env, make_gym_env  # noqa: E402
+from edail_trl.normalization import StableVecNorm  # noqa: E402
 
 _CLK = os.sysconf("SC_CLK_TCK")
 
@@ -188,7 +189,7 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
     """One block of (b) ``collect``, (c) ``ppo``, (d) ``edail`` or their ``*-before`` variants."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # as train() builds it
+    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)  # as train() builds it
     train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise),
                                vecnorm)
     obs_dim, act_dim = train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1]

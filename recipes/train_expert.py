@@ -45,6 +45,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, Compose, DoubleToFloat, GymWrapper, RewardSum, TransformedEnv, VecNormV2
 
 from edail_trl.experts.rl import ENV_IDS, build_policy, expert_state
+from edail_trl.normalization import StableVecNorm
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater, RunningReturnScaler
 
@@ -97,7 +98,7 @@ def make_train_env(env_id: str, num_envs: int, seed: int, obs_clip: float) -> tu
     base.set_seed(seed)
     low = base.action_spec.space.low.flatten()[0].item()
     high = base.action_spec.space.high.flatten()[0].item()
-    vecnorm = VecNormV2(in_keys=["observation"], decay=1.0, eps=1e-4, reduce_batch_dims=True)
+    vecnorm = StableVecNorm(in_keys=["observation"], decay=1.0, eps=1e-4, reduce_batch_dims=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         env = TransformedEnv(

@@ -15,7 +15,7 @@ from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser, sinu
 
 torch.set_num_threads(1)
 
-CORE_MODULES = ["nets", "diffusion", "discriminators", "rewards", "transforms", "objectives"]
+CORE_MODULES = ["nets", "diffusion", "discriminators", "rewards", "transforms", "objectives", "normalization"]
 
 
 @pytest.mark.parametrize("name", CORE_MODULES)

@@ -1,7 +1,8 @@
 """The EDAIL training loop (Algorithm 1 in the reference code's order), shared by every recipe.
 
 One iteration, top to bottom:
-  1. collect ``frames_per_batch`` frames with the current policy (observations normalised by VecNormV2);
+  1. collect ``frames_per_batch`` frames with the current policy (observations normalised by StableVecNorm,
+     a NaN-safe VecNormV2);
   2. update the discriminator: positives = expert batch (+ exploratory batch), negatives = agent pairs (Eq. 5);
   3. tau = clip(mean D(expert), tau_min, 1) (Eq. 4);
   4. evaluate D once on the batch with the updated discriminator; that logit feeds both the split
@@ -28,6 +29,7 @@ from torchrl.envs import TransformedEnv, VecNormV2
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import normalize_observation
 from edail_trl.envs import make_env
+from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater
@@ -162,12 +164,12 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
                    stats: TensorDictBase | None = None, lock: Any = None) -> TransformedEnv:
-    """The training env: ``make_env`` + ``VecNormV2`` on the observation (one set of stats for all envs).
+    """The training env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for all envs).
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
     build their env with this module-level function, so every worker updates the same statistics).
     """
-    vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True, shared_data=stats, lock=lock)
+    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True, shared_data=stats, lock=lock)
     return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), vecnorm)
 
 
@@ -261,9 +263,9 @@ def train(cfg: Config) -> dict[str, float]:
     torch.set_num_threads(cfg.threads)
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
-    vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
+    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
     train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise), vecnorm)
-    eval_vecnorm = VecNormV2(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
+    eval_vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)
     eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000,
                                        init_noise=cfg.init_noise),
                               eval_vecnorm)
@@ -335,6 +337,10 @@ def train(cfg: Config) -> dict[str, float]:
             frames += batch.numel()
             iteration += 1
             t1 = time.perf_counter()
+            if not all(torch.isfinite(batch[k]).all() for k in (OBS, ACT)):  # before it reaches D, GAE, PPO
+                checkpoint(run_dir / "nonfinite.pt")
+                raise FloatingPointError(f"non-finite observation or action collected at {frames} frames; state "
+                                         f"saved to {run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
             metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm)
             t4 = time.perf_counter()

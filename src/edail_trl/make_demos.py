@@ -5,6 +5,7 @@ Usage::
     python -m edail_trl.make_demos --task fetchpush                 # phased DRAIL-port, 20,311 pairs
     python -m edail_trl.make_demos --task maze2d                    # BFS + PD, 18,525 pairs
     python -m edail_trl.make_demos --task fetchpush-v4              # closed-loop, 20,000 pairs
+    python -m edail_trl.make_demos --task handrotate                # CEM finger gait, 10,000 pairs
     python -m edail_trl.make_demos --task fetchpush --expert closed-loop --pairs 2000 --out /tmp/x.npz
 
 Episodes run in the task's own gymnasium env (the one ``make_env`` wraps), so the stored observations are
@@ -30,8 +31,9 @@ from edail_trl.data import DEMO_DIR, save_demos
 from edail_trl.envs import make_gym_env
 from edail_trl.experts import SCRIPTED, make_expert, run_episode
 
-#: the paper's full dataset sizes (Table II); fetchpush-v4 has no paper counterpart (400 × 50 steps).
-PAPER_PAIRS = {"fetchpush": 20311, "maze2d": 18525, "fetchpush-v4": 20000}
+#: the paper's full dataset sizes (Table II); fetchpush-v4 has no paper counterpart (400 × 50 steps);
+#: handrotate: DRAIL's ``hand_10000.pt`` size.
+PAPER_PAIRS = {"fetchpush": 20311, "maze2d": 18525, "fetchpush-v4": 20000, "handrotate": 10000}
 FETCH_THRESHOLD = 0.05
 
 
@@ -116,7 +118,7 @@ def _end_on_success(task: str) -> bool:
 def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(prog="python -m edail_trl.make_demos", description=__doc__.split("\n")[0])
     parser.add_argument("--task", required=True, choices=sorted(SCRIPTED))
-    parser.add_argument("--expert", default=None, help="phased | closed-loop | bfs (default: the task's first)")
+    parser.add_argument("--expert", default=None, help="phased | closed-loop | bfs | gait (default: the task's first)")
     size = parser.add_mutually_exclusive_group()
     size.add_argument("--pairs", type=int, default=None, help="exact pair count (default: the paper's)")
     size.add_argument("--episodes", type=int, default=None, help="number of whole successful episodes")

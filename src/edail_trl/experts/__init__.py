@@ -28,6 +28,7 @@ SCRIPTED: dict[str, tuple[str, ...]] = {
     "fetchpush": ("phased", "closed-loop"),
     "fetchpush-v4": ("closed-loop", "phased"),
     "maze2d": ("bfs",),
+    "handrotate": ("gait",),
 }
 
 
@@ -43,7 +44,20 @@ def make_expert(task: str, kind: str | None = None) -> ScriptedExpert:
         return PhasedPushExpert(action_dim)
     if kind == "closed-loop":
         return ClosedLoopPushExpert(action_dim)
+    if kind == "gait":
+        from edail_trl.experts.hand_gait import HandGaitExpert
+
+        return HandGaitExpert()
     return MazeExpert()
+
+
+def __getattr__(name: str) -> Any:
+    # lazy, so that ``python -m edail_trl.experts.hand_gait`` does not import its module twice
+    if name == "HandGaitExpert":
+        from edail_trl.experts.hand_gait import HandGaitExpert
+
+        return HandGaitExpert
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def run_episode(env: gym.Env, expert: ScriptedExpert, seed: int | None = None) -> dict[str, Any]:
@@ -145,6 +159,7 @@ __all__ = [
     "SCRIPTED",
     "ClosedLoopPushExpert",
     "ExpertPolicy",
+    "HandGaitExpert",
     "MazeExpert",
     "PhasedPushExpert",
     "ScriptedExpert",

@@ -1,0 +1,454 @@
+"""HandRotate expert: an open-loop periodic finger gait optimised by CEM (numpy only).
+
+The block sits on the palm; the HandRotate episode ends at the first step whose rotation error is below
+0.1 rad. A gait that turns the block steadily about +z while keeping it flat therefore succeeds when the
+block's angle passes through the target (the initial angle is ``U(-pi/12, pi/12)``, the target
+``U(pi/4, 5pi/12)``, so the block has to turn by about 0.5 to 1.6 rad within the 50 steps).
+
+Gait (61 parameters ``theta``): with ``w = 2*pi*f`` and step index ``t = 0, 1, ...`` of the episode,
+
+    action_i(t) = clip(offset_i + c_i * cos(w t) + s_i * sin(w t), -1, 1)        i = 0 .. 19
+
+``theta = [offset (20), c (20), s (20), f]`` (``f`` in cycles per step). The actions depend on the step
+index only (the observation is used only to count steps), so a roll-out's block trajectory does not depend
+on the goal. The optimiser uses this: one 50-step roll-out (``end_on_success=False``) scores a gait against a
+grid of target angles at once, as the fraction of targets whose rotation error falls below 0.1 rad at some
+step (plus a small shaping term, the mean over the grid of the smallest error reached).
+
+Optimise (deterministic by seed, one process, one thread)::
+
+    python -m edail_trl.experts.hand_gait --optimise --seed 0 --out outputs/hand_expert/gait.npz
+    python -m edail_trl.experts.hand_gait --evaluate 200 --params outputs/hand_expert/gait.npz
+
+The shipped parameters are ``assets/experts/hand_gait.npz`` (key ``theta``), loaded by default.
+
+Example:
+    >>> from edail_trl.experts import make_expert
+    >>> make_expert("handrotate").act(np.zeros(68), first=True).shape
+    (20,)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from edail_trl.experts.scripted import ScriptedExpert
+
+__all__ = ["GAIT_PATH", "N_PARAMS", "HandGaitExpert", "HandPlannerExpert", "evaluate_gait", "gait_variants", "gait_actions", "load_gait", "optimise", "score_gait"]
+
+ACT_DIM = 20
+MAX_STEPS = 50
+N_BASE = 3 * ACT_DIM + 1
+N_PARAMS = 2 * N_BASE
+A0_CENTRE, A0_SCALE = 0.08, 0.15  # typical block z-angle after the reset's settling, and its spread (rad)
+GAIT_PATH = Path(__file__).resolve().parent.parent / "assets" / "experts" / "hand_gait.npz"
+TARGET_LO, TARGET_HI = np.pi / 4, 5 * np.pi / 12
+THRESHOLD = 0.1
+
+
+def gait_params(theta: np.ndarray, a0: float = A0_CENTRE) -> np.ndarray:
+    """The 61 base gait parameters for an episode whose block starts at z-angle ``a0`` (rad).
+
+    ``theta`` is either the 61 base parameters (no conditioning) or ``[base (61), slope (61)]``, which gives
+    ``base + u * slope`` with ``u = (a0 - A0_CENTRE) / A0_SCALE``.
+    """
+    theta = np.asarray(theta, dtype=np.float64)
+    if theta.shape == (N_BASE,):
+        return theta
+    if theta.shape != (N_PARAMS,):
+        raise ValueError(f"theta has shape {theta.shape}, expected ({N_BASE},) or ({N_PARAMS},)")
+    return theta[:N_BASE] + (a0 - A0_CENTRE) / A0_SCALE * theta[N_BASE:]
+
+
+def gait_actions(theta: np.ndarray, steps: int = MAX_STEPS, a0: float = A0_CENTRE) -> np.ndarray:
+    """The gait's actions ``[steps, 20]`` for steps ``t = 0 .. steps-1`` (clipped to [-1, 1])."""
+    p = gait_params(theta, a0)
+    offset, c, s, f = p[:ACT_DIM], p[ACT_DIM : 2 * ACT_DIM], p[2 * ACT_DIM : 3 * ACT_DIM], p[3 * ACT_DIM]
+    phase = 2.0 * np.pi * f * np.arange(steps)[:, None]
+    return np.clip(offset + c * np.cos(phase) + s * np.sin(phase), -1.0, 1.0)
+
+
+def block_angle(obs: np.ndarray) -> float:
+    """z-angle (rad) of the block in a flat HandRotate observation (quaternion ``obs[57:61]``)."""
+    return float(2.0 * np.arctan2(obs[60], obs[57]))
+
+
+def load_gait(path: str | Path | None = None) -> np.ndarray:
+    """The gait parameters ``theta`` (61 or 122 floats) from ``path`` (default: the shipped ``hand_gait.npz``)."""
+    with np.load(GAIT_PATH if path is None else Path(path), allow_pickle=False) as f:
+        theta = np.asarray(f["theta"], dtype=np.float64)
+    if theta.shape not in ((N_BASE,), (N_PARAMS,)):
+        raise ValueError(f"{path}: 'theta' has shape {theta.shape}, expected ({N_BASE},) or ({N_PARAMS},)")
+    return theta
+
+
+class HandGaitExpert(ScriptedExpert):
+    """Open-loop CEM-optimised finger gait for ``handrotate`` (see the module docstring).
+
+    Args:
+        theta: gait parameters (61); default: the shipped ``assets/experts/hand_gait.npz``.
+    """
+
+    action_dim = ACT_DIM
+
+    def __init__(self, theta: np.ndarray | None = None) -> None:
+        super().__init__()
+        self.theta = load_gait() if theta is None else np.asarray(theta, dtype=np.float64)
+        gait_params(self.theta)  # shape check
+
+    def _init_state(self, obs: np.ndarray) -> dict:
+        return {"t": 0, "a0": block_angle(obs), "table": None}
+
+    def _act_one(self, obs: np.ndarray, state: dict) -> np.ndarray:
+        t = state["t"]
+        state["t"] = t + 1
+        if state["table"] is None or t >= len(state["table"]):
+            state["table"] = gait_actions(self.theta, max(MAX_STEPS, 2 * (t + 1)), state["a0"])
+        return state["table"][t].copy()
+
+
+def gait_variants(theta: np.ndarray, count: int = 16, sigma: float = 0.1, seed: int = 0) -> np.ndarray:
+    """``[count, 61]`` gaits: ``theta`` itself, then ``count - 1`` perturbations ``theta + sigma * N(0, 1)``
+    (frequency: ``0.05 * sigma``) from ``numpy.random.default_rng(seed)``: deterministic."""
+    base = gait_params(theta)
+    rng = np.random.default_rng(seed)
+    noise = rng.standard_normal((count - 1, N_BASE)) * sigma
+    noise[:, 3 * ACT_DIM] *= 0.05
+    return np.concatenate([base[None], base + noise])
+
+
+class HandPlannerExpert(ScriptedExpert):
+    """Gait selection by simulation: the shipped gait or the first of its perturbations that reaches the goal.
+
+    The 68-d observation holds the whole MuJoCo state of HandRotate (hand qpos / qvel, block pose / velocity;
+    the position actuators have no internal state), so a private copy of the env's model, set to the
+    observed state, predicts a roll-out exactly (float32 rounding of the observation does not change the
+    outcome in practice). At an episode's first step the expert simulates the open-loop gaits of
+    :func:`gait_variants` in order, each until its rotation error to the observed goal falls below
+    ``margin``, and executes the first that does (or, if none does, the one with the smallest error). If
+    the predicted success step passes without the episode ending, it replans from the current state with
+    the remaining steps of every variant.
+
+    Args:
+        theta: base gait (61 values); default: the shipped ``assets/experts/hand_gait.npz``.
+        count, sigma, seed: the variants (see :func:`gait_variants`).
+        margin: predicted rotation error (rad) that counts as a success (the task's threshold is 0.1).
+    """
+
+    action_dim = ACT_DIM
+
+    def __init__(
+        self, theta: np.ndarray | None = None, *, count: int = 16, sigma: float = 0.1, seed: int = 0,
+        margin: float = 0.09,
+    ) -> None:
+        super().__init__()
+        self.theta = load_gait() if theta is None else np.asarray(theta, dtype=np.float64)
+        self.variants = gait_variants(self.theta, count, sigma, seed)
+        self.tables = np.stack([gait_actions(v, MAX_STEPS).astype(np.float32) for v in self.variants])
+        self.margin = float(margin)
+        self._sim = None
+        self.stats = {"plans": 0, "replans": 0, "sim_steps": 0, "no_plan": 0}
+
+    # -- private simulator ------------------------------------------------------------------------------
+    def _setup_sim(self) -> None:
+        from edail_trl.envs.hand_rotate import HandRotateEasyEnv
+
+        import mujoco
+
+        env = HandRotateEasyEnv()
+        env.reset(seed=0)
+        m = env.model
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
+        robot = [j for j, n in enumerate(names) if n.startswith("robot")]
+        obj = names.index("object:joint")
+        self._sim = env
+        self._mj = mujoco
+        self._qadr, self._vadr = m.jnt_qposadr[robot], m.jnt_dofadr[robot]
+        self._oq, self._ov = int(m.jnt_qposadr[obj]), int(m.jnt_dofadr[obj])
+
+    def _load_state(self, obs: np.ndarray) -> None:
+        env, mj = self._sim, self._mj
+        m, d = env.model, env.data
+        mj.mj_resetData(m, d)
+        d.qpos[:] = env.initial_qpos
+        d.qvel[:] = 0.0
+        d.qpos[self._qadr], d.qvel[self._vadr] = obs[0:24], obs[24:48]
+        d.qpos[self._oq : self._oq + 7], d.qvel[self._ov : self._ov + 6] = obs[54:61], obs[48:54]
+        mj.mj_forward(m, d)
+
+    def _simulate(self, obs: np.ndarray, actions: np.ndarray, goal: np.ndarray) -> tuple[float, int]:
+        """(smallest predicted rotation error, its 1-based step) of ``actions`` from the observed state;
+        stops at the first step whose error is below ``margin``."""
+        self._load_state(obs)
+        env, mj = self._sim, self._mj
+        best, best_t = np.inf, -1
+        for t, a in enumerate(actions):
+            env._set_action(np.clip(a, -1.0, 1.0))
+            mj.mj_step(env.model, env.data, nstep=env.n_substeps)
+            self.stats["sim_steps"] += 1
+            q = env.data.qpos[self._oq + 3 : self._oq + 7]
+            err = 2.0 * float(np.arccos(np.clip(q @ goal, -1.0, 1.0)))
+            if err < best:
+                best, best_t = err, t + 1
+            if err < self.margin:
+                break
+        return best, best_t
+
+    def _plan(self, obs: np.ndarray, state: dict) -> None:
+        if self._sim is None:
+            self._setup_sim()
+        t0 = state["t"]
+        goal = obs[64:68].astype(np.float64)
+        goal = goal / np.linalg.norm(goal)
+        o = obs.astype(np.float32).astype(np.float64)  # what the learner sees
+        results = []
+        for k, table in enumerate(self.tables):
+            if t0 >= len(table):
+                break
+            err, step = self._simulate(o, table[t0:], goal)
+            results.append((err, k, step))
+            if err < self.margin:
+                break
+        if not results:
+            state.update(variant=0, expect=None)
+            return
+        err, k, step = results[-1] if results[-1][0] < self.margin else min(results)
+        if err >= self.margin:
+            self.stats["no_plan"] += 1
+        state.update(variant=k, expect=t0 + step if err < self.margin else None)
+
+    def _init_state(self, obs: np.ndarray) -> dict:
+        return {"t": 0, "variant": None, "expect": None}
+
+    def _act_one(self, obs: np.ndarray, state: dict) -> np.ndarray:
+        t = state["t"]
+        if state["variant"] is None:
+            self.stats["plans"] += 1
+            self._plan(obs, state)
+        elif state["expect"] is not None and t >= state["expect"]:  # the predicted success did not happen
+            self.stats["replans"] += 1
+            self._plan(obs, state)
+        state["t"] = t + 1
+        table = self.tables[state["variant"]]
+        if t < len(table):
+            return table[t].astype(np.float64)
+        return gait_actions(self.variants[state["variant"]], t + 1)[t]
+
+
+def evaluate_gait(
+    theta: np.ndarray | None = None, episodes: int = 200, *, seed: int = 10_000, planner: bool = False
+) -> dict[str, float]:
+    """Success over ``episodes`` real ``handrotate`` episodes (seeds ``seed + k``), as ``evaluate_expert``,
+    of the open-loop gait or (``planner``) of :class:`HandPlannerExpert` built on it."""
+    from edail_trl.envs import make_gym_env
+    from edail_trl.experts import run_episode
+
+    env = make_gym_env("handrotate")
+    expert = HandPlannerExpert(theta) if planner else HandGaitExpert(theta)
+    eps = [run_episode(env, expert, seed=seed + k) for k in range(episodes)]
+    env.close()
+    first = [ep["first_success"] for ep in eps if ep["first_success"] > 0]
+    out = {
+        "episodes": float(episodes),
+        "success": float(np.mean([ep["success"] for ep in eps])),
+        "first_success": float(np.mean(first)) if first else float("nan"),
+        "length": float(np.mean([len(ep["action"]) for ep in eps])),
+    }
+    if planner:
+        out.update({k: float(v) for k, v in expert.stats.items()})
+    return out
+
+
+# -- optimisation -------------------------------------------------------------------------------------------
+def _block_quats(env, theta: np.ndarray, seed: int) -> tuple[np.ndarray, float]:
+    """(block quaternions ``[T, 4]`` after each step, initial block z-angle) of a gait roll-out."""
+    obs, _ = env.reset(seed=int(seed))
+    a0 = block_angle(obs)
+    quats = []
+    for a in gait_actions(theta, MAX_STEPS, a0):
+        obs, _, terminated, truncated, _ = env.step(a.astype(np.float32))
+        quats.append(obs[57:61].astype(np.float64))
+        if terminated or truncated:
+            break
+    return np.asarray(quats), a0
+
+
+def _grid_errors(quats: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Smallest rotation error (rad) over the roll-out for each target z-angle (the env's formula)."""
+    half = targets / 2.0
+    w = quats[:, :1] * np.cos(half)[None] + quats[:, 3:4] * np.sin(half)[None]  # w of q_a * conj(q_target)
+    return (2.0 * np.arccos(np.clip(w, -1.0, 1.0))).min(axis=0)
+
+
+#: relative targets of the "relative" objective: the turns (rad) the real task needs, from about
+#: 5pi/12 - pi/12 - 0.1 to pi/4 + pi/12 + 0.1 and a margin.
+RELATIVE_TURNS = (0.45, 1.55)
+
+
+def score_gait(
+    env, theta: np.ndarray, seeds: Sequence[int], n_targets: int = 32, relative: bool = False
+) -> tuple[float, float]:
+    """(fitness, success fraction) of a gait over reset ``seeds`` and a grid of ``n_targets`` target angles.
+
+    The grid is the task's target range ``[pi/4, 5pi/12]`` (absolute), or with ``relative`` the block's
+    initial angle plus :data:`RELATIVE_TURNS` (used with ``easy=False`` resets, whose initial angle is
+    uniform over the circle, so that the gait must turn the block from any orientation).
+    fitness = success fraction - 0.2 * mean over the grid of the smallest rotation error reached.
+    """
+    grid = np.linspace(*(RELATIVE_TURNS if relative else (TARGET_LO, TARGET_HI)), n_targets)
+    succ, err = [], []
+    for seed in seeds:
+        quats, a0 = _block_quats(env, theta, seed)
+        e = _grid_errors(quats, grid + a0 if relative else grid)
+        succ.append(np.mean(e < THRESHOLD))
+        err.append(np.mean(e))
+    s = float(np.mean(succ))
+    return s - 0.2 * float(np.mean(err)), s
+
+
+def optimise(
+    *,
+    seed: int = 0,
+    iterations: int = 40,
+    population: int = 32,
+    elites: int = 6,
+    seeds_per_iter: int = 2,
+    init: np.ndarray | None = None,
+    init_std: float = 0.3,
+    conditioned: bool = False,
+    slope_std: float = 0.3,
+    std_keep: float = 0.2,
+    std_floor: float = 0.02,
+    relative: bool = False,
+    a0_max: float | None = None,
+    log=print,
+) -> tuple[np.ndarray, list[dict]]:
+    """CEM over the gait parameters; deterministic given ``seed``. Returns (theta, history).
+
+    Each iteration draws ``population`` gaits from a diagonal Gaussian (the mean itself is always one of
+    them), scores them (:func:`score_gait`) on the same ``seeds_per_iter`` fresh reset seeds, and refits the
+    mean / std to the ``elites`` best (``std = max((1 - std_keep) * elite std + std_keep * std, std_floor)``).
+    The result is the mean that scored best on its own iteration's seeds.
+
+    Args:
+        init: starting mean (61 or 122 values); default: all zeros with frequency 0.1 cycles per step.
+        init_std: initial std of the base parameters (frequency: 0.03 from scratch, 0.01 from ``init``).
+        conditioned: optimise the 122 parameters ``[base, slope]`` (the gait depends on the block's initial
+            angle); a 61-value ``init`` gets zero slopes, whose std starts at ``slope_std``.
+        a0_max: only score on reset seeds whose block starts below this z-angle (rad), e.g. to make a gait
+            for the initial angles another gait fails on.
+        relative: score on ``easy=False`` resets against turns relative to the initial angle (see
+            :func:`score_gait`) instead of the task's absolute targets.
+    """
+    from edail_trl.envs.hand_rotate import make_gym_env
+
+    env = make_gym_env(end_on_success=False, easy=not relative)
+    rng = np.random.default_rng(seed)
+    n = N_PARAMS if conditioned else N_BASE
+    mean = np.zeros(n)
+    if init is None:
+        mean[3 * ACT_DIM] = 0.1
+    else:
+        init = np.asarray(init, dtype=np.float64)
+        mean[: min(n, init.size)] = init[:n]
+    std = np.full(n, init_std)
+    std[3 * ACT_DIM] = 0.03 if init is None else 0.01
+    if conditioned:
+        std[N_BASE:] = slope_std
+        std[-1] = 0.01
+    history: list[dict] = []
+    best, best_fit = mean.copy(), -np.inf
+    t0 = time.time()
+    for it in range(iterations):
+        seeds = list(rng.integers(2**31 - 1, size=seeds_per_iter))
+        while a0_max is not None and len(seeds) > 0:
+            seeds = [sd for sd in seeds if block_angle(env.reset(seed=int(sd))[0]) < a0_max]
+            if len(seeds) == seeds_per_iter:
+                break
+            seeds += list(rng.integers(2**31 - 1, size=seeds_per_iter - len(seeds)))
+        pop = mean + std * rng.standard_normal((population, n))
+        pop[0] = mean
+        pop[:, 3 * ACT_DIM] = np.clip(pop[:, 3 * ACT_DIM], 0.02, 0.45)
+        scores = np.array([score_gait(env, th, seeds, relative=relative) for th in pop])
+        order = np.argsort(-scores[:, 0])
+        elite = pop[order[:elites]]
+        if scores[0, 0] >= best_fit:
+            best, best_fit = mean.copy(), scores[0, 0]
+        mean = elite.mean(axis=0)
+        std = np.maximum((1.0 - std_keep) * elite.std(axis=0) + std_keep * std, std_floor)
+        row = {
+            "iter": it,
+            "mean_fit": round(float(scores[0, 0]), 4),
+            "mean_succ": round(float(scores[0, 1]), 4),
+            "top_succ": round(float(scores[order[0], 1]), 4),
+            "elite_succ": round(float(scores[order[:elites], 1].mean()), 4),
+            "std": round(float(std[:N_BASE - 1].mean()), 4),
+            "f": round(float(mean[3 * ACT_DIM]), 4),
+            "sec": round(time.time() - t0, 1),
+        }
+        history.append(row)
+        log(row)
+    env.close()
+    return best, history
+
+
+def _main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m edail_trl.experts.hand_gait", description=__doc__.split("\n")[0])
+    parser.add_argument("--optimise", action="store_true", help="run CEM and write --out")
+    parser.add_argument("--evaluate", type=int, default=0, help="evaluate --params on N real episodes")
+    parser.add_argument("--planner", action="store_true", help="evaluate the planning expert on the gait")
+    parser.add_argument("--params", type=Path, default=None, help="gait .npz (default: the shipped one)")
+    parser.add_argument("--init", type=Path, default=None, help="start CEM from this gait .npz")
+    parser.add_argument("--init-std", type=float, default=0.3)
+    parser.add_argument("--conditioned", action="store_true", help="also optimise slopes on the initial angle")
+    parser.add_argument("--slope-std", type=float, default=0.3)
+    parser.add_argument("--std-keep", type=float, default=0.2)
+    parser.add_argument("--std-floor", type=float, default=0.02)
+    parser.add_argument("--relative", action="store_true", help="score turns from any initial angle")
+    parser.add_argument("--a0-max", type=float, default=None, help="score only on initial angles below this")
+    parser.add_argument("--out", type=Path, default=Path("outputs/hand_expert/gait.npz"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--population", type=int, default=32)
+    parser.add_argument("--elites", type=int, default=6)
+    parser.add_argument("--seeds-per-iter", type=int, default=2)
+    parser.add_argument("--eval-seed", type=int, default=10_000)
+    args = parser.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    if args.optimise:
+        init = load_gait(args.init) if args.init is not None else None
+        theta, hist = optimise(
+            seed=args.seed,
+            iterations=args.iterations,
+            population=args.population,
+            elites=args.elites,
+            seeds_per_iter=args.seeds_per_iter,
+            init=init,
+            init_std=args.init_std,
+            conditioned=args.conditioned,
+            slope_std=args.slope_std,
+            std_keep=args.std_keep,
+            std_floor=args.std_floor,
+            relative=args.relative,
+            a0_max=args.a0_max,
+            log=lambda r: print(r, flush=True),
+        )
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(args.out, theta=theta, seed=args.seed, iterations=args.iterations)
+        print(f"wrote {args.out}", flush=True)
+        args.params = args.out
+    if args.evaluate:
+        t0 = time.time()
+        theta = None if args.params is None else load_gait(args.params)
+        stats = evaluate_gait(theta, episodes=args.evaluate, seed=args.eval_seed, planner=args.planner)
+        print({**stats, "sec": round(time.time() - t0, 1)}, flush=True)
+
+if __name__ == "__main__":
+    _main()
