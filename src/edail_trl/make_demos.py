@@ -5,7 +5,7 @@ Usage::
     python -m edail_trl.make_demos --task fetchpush                 # phased DRAIL-port, 20,311 pairs
     python -m edail_trl.make_demos --task maze2d                    # BFS + PD, 18,525 pairs
     python -m edail_trl.make_demos --task fetchpush-v4              # closed-loop, 20,000 pairs
-    python -m edail_trl.make_demos --task handrotate                # CEM finger gait, 10,000 pairs
+    python -m edail_trl.make_demos --task handrotate                # CEM gaits picked by simulation, 10,000
     python -m edail_trl.make_demos --task fetchpush --expert closed-loop --pairs 2000 --out /tmp/x.npz
 
 Episodes run in the task's own gymnasium env (the one ``make_env`` wraps), so the stored observations are
@@ -118,7 +118,9 @@ def _end_on_success(task: str) -> bool:
 def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(prog="python -m edail_trl.make_demos", description=__doc__.split("\n")[0])
     parser.add_argument("--task", required=True, choices=sorted(SCRIPTED))
-    parser.add_argument("--expert", default=None, help="phased | closed-loop | bfs | gait (default: the task's first)")
+    parser.add_argument(
+        "--expert", default=None, help="phased | closed-loop | bfs | planner | gait (default: the task's first)"
+    )
     size = parser.add_mutually_exclusive_group()
     size.add_argument("--pairs", type=int, default=None, help="exact pair count (default: the paper's)")
     size.add_argument("--episodes", type=int, default=None, help="number of whole successful episodes")

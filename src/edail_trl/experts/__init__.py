@@ -28,7 +28,7 @@ SCRIPTED: dict[str, tuple[str, ...]] = {
     "fetchpush": ("phased", "closed-loop"),
     "fetchpush-v4": ("closed-loop", "phased"),
     "maze2d": ("bfs",),
-    "handrotate": ("gait",),
+    "handrotate": ("planner", "gait"),
 }
 
 
@@ -44,19 +44,19 @@ def make_expert(task: str, kind: str | None = None) -> ScriptedExpert:
         return PhasedPushExpert(action_dim)
     if kind == "closed-loop":
         return ClosedLoopPushExpert(action_dim)
-    if kind == "gait":
-        from edail_trl.experts.hand_gait import HandGaitExpert
+    if kind in ("planner", "gait"):
+        from edail_trl.experts.hand_gait import HandGaitExpert, HandPlannerExpert
 
-        return HandGaitExpert()
+        return HandPlannerExpert() if kind == "planner" else HandGaitExpert()
     return MazeExpert()
 
 
 def __getattr__(name: str) -> Any:
     # lazy, so that ``python -m edail_trl.experts.hand_gait`` does not import its module twice
-    if name == "HandGaitExpert":
-        from edail_trl.experts.hand_gait import HandGaitExpert
+    if name in ("HandGaitExpert", "HandPlannerExpert"):
+        from edail_trl.experts import hand_gait
 
-        return HandGaitExpert
+        return getattr(hand_gait, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -160,6 +160,7 @@ __all__ = [
     "ClosedLoopPushExpert",
     "ExpertPolicy",
     "HandGaitExpert",
+    "HandPlannerExpert",
     "MazeExpert",
     "PhasedPushExpert",
     "ScriptedExpert",

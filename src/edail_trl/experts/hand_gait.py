@@ -1,4 +1,4 @@
-"""HandRotate expert: an open-loop periodic finger gait optimised by CEM (numpy only).
+"""HandRotate experts: CEM-optimised open-loop finger gaits, and a planner that picks one by simulation.
 
 The block sits on the palm; the HandRotate episode ends at the first step whose rotation error is below
 0.1 rad. A gait that turns the block steadily about +z while keeping it flat therefore succeeds when the
@@ -9,22 +9,35 @@ Gait (61 parameters ``theta``): with ``w = 2*pi*f`` and step index ``t = 0, 1, .
 
     action_i(t) = clip(offset_i + c_i * cos(w t) + s_i * sin(w t), -1, 1)        i = 0 .. 19
 
-``theta = [offset (20), c (20), s (20), f]`` (``f`` in cycles per step). The actions depend on the step
-index only (the observation is used only to count steps), so a roll-out's block trajectory does not depend
-on the goal. The optimiser uses this: one 50-step roll-out (``end_on_success=False``) scores a gait against a
-grid of target angles at once, as the fraction of targets whose rotation error falls below 0.1 rad at some
-step (plus a small shaping term, the mean over the grid of the smallest error reached).
+``theta = [offset (20), c (20), s (20), f]`` (``f`` in cycles per step). (A 122-value ``theta`` adds slopes
+on the block's initial angle, :func:`gait_params`; the shipped gaits do not use them.) The actions depend on
+the step index only, so a roll-out's block trajectory does not depend on the goal. The optimiser uses this:
+one 50-step roll-out (``end_on_success=False``) scores a gait against a grid of 32 target angles at once, as
+the fraction of targets whose rotation error falls below 0.1 rad at some step, minus 0.2 x the mean over
+the grid of the smallest error reached (:func:`score_gait`).
 
-Optimise (deterministic by seed, one process, one thread)::
+Experts (``make_expert("handrotate", kind)``):
 
-    python -m edail_trl.experts.hand_gait --optimise --seed 0 --out outputs/hand_expert/gait.npz
-    python -m edail_trl.experts.hand_gait --evaluate 200 --params outputs/hand_expert/gait.npz
+* ``"planner"`` (default, the demos' expert), :class:`HandPlannerExpert`: the observation holds the whole
+  MuJoCo state, so at the first step it simulates 16 open-loop gaits (two CEM gaits and 7 perturbations of
+  each) from the observed state and executes the first one predicted to reach the goal: 0.965 success over
+  200 episodes;
+* ``"gait"``, :class:`HandGaitExpert`: the first shipped gait alone, open loop: 0.755 over 200 episodes.
 
-The shipped parameters are ``assets/experts/hand_gait.npz`` (key ``theta``), loaded by default.
+Commands (deterministic by seed, one process, one thread), as run for the shipped asset::
+
+    python -m edail_trl.experts.hand_gait --optimise --seed 0 --iterations 40 --out outputs/hand_expert/gait_s0.npz
+    python -m edail_trl.experts.hand_gait --optimise --a0-max 0.03 --seed 3 --iterations 25 \
+        --out outputs/hand_expert/gait_s3neg.npz
+    python -m edail_trl.experts.hand_gait --pack outputs/hand_expert/gait_s3neg.npz outputs/hand_expert/gait_s0.npz
+    python -m edail_trl.experts.hand_gait --evaluate 200 --planner --eval-seed 20000
+
+The shipped parameters are ``assets/experts/hand_gait.npz`` (``theta``: the open-loop gait; ``bases``: the
+planner's base gaits), loaded by default.
 
 Example:
     >>> from edail_trl.experts import make_expert
-    >>> make_expert("handrotate").act(np.zeros(68), first=True).shape
+    >>> make_expert("handrotate", "gait").act(np.zeros(68), first=True).shape
     (20,)
 """
 
@@ -39,7 +52,10 @@ import numpy as np
 
 from edail_trl.experts.scripted import ScriptedExpert
 
-__all__ = ["GAIT_PATH", "N_PARAMS", "HandGaitExpert", "HandPlannerExpert", "evaluate_gait", "gait_variants", "gait_actions", "load_gait", "optimise", "score_gait"]
+__all__ = [
+    "GAIT_PATH", "N_BASE", "N_PARAMS", "HandGaitExpert", "HandPlannerExpert", "block_angle", "evaluate_gait",
+    "gait_actions", "gait_params", "gait_variants", "load_bases", "load_gait", "optimise", "score_gait",
+]  # fmt: skip
 
 ACT_DIM = 20
 MAX_STEPS = 50
@@ -87,6 +103,13 @@ def load_gait(path: str | Path | None = None) -> np.ndarray:
     return theta
 
 
+def load_bases(path: str | Path | None = None) -> np.ndarray:
+    """The planner's base gaits ``[n, 61]`` (key ``bases``; default: the shipped ``hand_gait.npz``)."""
+    with np.load(GAIT_PATH if path is None else Path(path), allow_pickle=False) as f:
+        bases = np.asarray(f["bases"] if "bases" in f.files else f["theta"][None], dtype=np.float64)
+    return np.stack([gait_params(b) for b in bases])
+
+
 class HandGaitExpert(ScriptedExpert):
     """Open-loop CEM-optimised finger gait for ``handrotate`` (see the module docstring).
 
@@ -123,32 +146,34 @@ def gait_variants(theta: np.ndarray, count: int = 16, sigma: float = 0.1, seed: 
 
 
 class HandPlannerExpert(ScriptedExpert):
-    """Gait selection by simulation: the shipped gait or the first of its perturbations that reaches the goal.
+    """Gait selection by simulation: the first of a fixed list of open-loop gaits that reaches the goal.
 
     The 68-d observation holds the whole MuJoCo state of HandRotate (hand qpos / qvel, block pose / velocity;
     the position actuators have no internal state), so a private copy of the env's model, set to the
     observed state, predicts a roll-out exactly (float32 rounding of the observation does not change the
-    outcome in practice). At an episode's first step the expert simulates the open-loop gaits of
-    :func:`gait_variants` in order, each until its rotation error to the observed goal falls below
-    ``margin``, and executes the first that does (or, if none does, the one with the smallest error). If
-    the predicted success step passes without the episode ending, it replans from the current state with
-    the remaining steps of every variant.
+    outcome in practice). At an episode's first step the expert simulates the open-loop gaits
+    ``gait_variants(bases[i], count, sigma, seed + i)`` for each base gait ``i`` in order, each until its
+    rotation error to the observed goal falls below ``margin``, and executes the first that does (or, if
+    none does, the one with the smallest error). If the predicted success step passes without the episode
+    ending, it replans from the current state with the remaining steps of every variant. Planning costs
+    about 160 simulated steps per episode on average (at most ``16 x 50``).
 
     Args:
-        theta: base gait (61 values); default: the shipped ``assets/experts/hand_gait.npz``.
-        count, sigma, seed: the variants (see :func:`gait_variants`).
+        bases: base gaits ``[n, 61]``; default: ``bases`` of the shipped ``assets/experts/hand_gait.npz``.
+        count, sigma, seed: the variants of each base (see :func:`gait_variants`).
         margin: predicted rotation error (rad) that counts as a success (the task's threshold is 0.1).
     """
 
     action_dim = ACT_DIM
 
     def __init__(
-        self, theta: np.ndarray | None = None, *, count: int = 16, sigma: float = 0.1, seed: int = 0,
+        self, bases: np.ndarray | None = None, *, count: int = 8, sigma: float = 0.1, seed: int = 0,
         margin: float = 0.09,
     ) -> None:
         super().__init__()
-        self.theta = load_gait() if theta is None else np.asarray(theta, dtype=np.float64)
-        self.variants = gait_variants(self.theta, count, sigma, seed)
+        bases = load_bases() if bases is None else np.atleast_2d(np.asarray(bases, dtype=np.float64))
+        self.bases = bases
+        self.variants = np.concatenate([gait_variants(b, count, sigma, seed + i) for i, b in enumerate(bases)])
         self.tables = np.stack([gait_actions(v, MAX_STEPS).astype(np.float32) for v in self.variants])
         self.margin = float(margin)
         self._sim = None
@@ -204,6 +229,9 @@ class HandPlannerExpert(ScriptedExpert):
             self._setup_sim()
         t0 = state["t"]
         goal = obs[64:68].astype(np.float64)
+        if not np.linalg.norm(goal) > 0.0:  # no goal quaternion in this observation: the first gait
+            state.update(variant=0, expect=None)
+            return
         goal = goal / np.linalg.norm(goal)
         o = obs.astype(np.float32).astype(np.float64)  # what the learner sees
         results = []
@@ -249,7 +277,7 @@ def evaluate_gait(
     from edail_trl.experts import run_episode
 
     env = make_gym_env("handrotate")
-    expert = HandPlannerExpert(theta) if planner else HandGaitExpert(theta)
+    expert = HandPlannerExpert(None if theta is None else theta) if planner else HandGaitExpert(theta)
     eps = [run_episode(env, expert, seed=seed + k) for k in range(episodes)]
     env.close()
     first = [ep["first_success"] for ep in eps if ep["first_success"] > 0]
@@ -366,7 +394,7 @@ def optimise(
     t0 = time.time()
     for it in range(iterations):
         seeds = list(rng.integers(2**31 - 1, size=seeds_per_iter))
-        while a0_max is not None and len(seeds) > 0:
+        while a0_max is not None:
             seeds = [sd for sd in seeds if block_angle(env.reset(seed=int(sd))[0]) < a0_max]
             if len(seeds) == seeds_per_iter:
                 break
@@ -401,6 +429,8 @@ def _main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m edail_trl.experts.hand_gait", description=__doc__.split("\n")[0])
     parser.add_argument("--optimise", action="store_true", help="run CEM and write --out")
     parser.add_argument("--evaluate", type=int, default=0, help="evaluate --params on N real episodes")
+    parser.add_argument("--pack", type=Path, nargs="+", default=None, metavar="GAIT",
+                        help="write the shipped asset: theta = the first gait, bases = all of them in order")
     parser.add_argument("--planner", action="store_true", help="evaluate the planning expert on the gait")
     parser.add_argument("--params", type=Path, default=None, help="gait .npz (default: the shipped one)")
     parser.add_argument("--init", type=Path, default=None, help="start CEM from this gait .npz")
@@ -444,9 +474,17 @@ def _main(argv: Sequence[str] | None = None) -> None:
         np.savez(args.out, theta=theta, seed=args.seed, iterations=args.iterations)
         print(f"wrote {args.out}", flush=True)
         args.params = args.out
+    if args.pack:
+        gaits = [gait_params(load_gait(p)) for p in args.pack]
+        GAIT_PATH.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(GAIT_PATH, theta=gaits[0], bases=np.stack(gaits), sources=" ".join(p.name for p in args.pack))
+        print(f"wrote {GAIT_PATH}", flush=True)
     if args.evaluate:
         t0 = time.time()
-        theta = None if args.params is None else load_gait(args.params)
+        if args.planner:
+            theta = None if args.params is None else load_bases(args.params)
+        else:
+            theta = None if args.params is None else load_gait(args.params)
         stats = evaluate_gait(theta, episodes=args.evaluate, seed=args.eval_seed, planner=args.planner)
         print({**stats, "sec": round(time.time() - t0, 1)}, flush=True)
 
