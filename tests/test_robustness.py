@@ -140,3 +140,31 @@ def test_non_finite_loss_stops_with_a_checkpoint(tmp_path: Path, monkeypatch) ->
         train(cfg)
     assert (tmp_path / cfg.name / "nonfinite.pt").is_file()
     assert not (tmp_path / cfg.name / "checkpoint.pt").exists()
+
+
+def test_non_finite_observation_in_a_batch_stops_before_the_update(tmp_path: Path, monkeypatch) -> None:
+    """A NaN observation reaching the loop (e.g. from a broken normaliser) stops it with a message, before D,
+    GAE or PPO see it (it used to surface as a TypeError inside PPOUpdater.update)."""
+    from edail_common import loop
+
+    real_make_collector = loop.make_collector
+
+    class PoisonedCollector:
+        def __init__(self, collector):
+            self.collector = collector
+
+        def __iter__(self):
+            for batch in self.collector:
+                batch["observation"][..., 0] = float("nan")
+                yield batch
+
+        def __getattr__(self, name):
+            return getattr(self.collector, name)
+
+    monkeypatch.setattr(loop, "make_collector", lambda *a, **k: PoisonedCollector(real_make_collector(*a, **k)))
+    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+                              logger="none", progress=False)
+    with pytest.raises(FloatingPointError, match=r"non-finite observation or action collected at 512 frames; "
+                                                 r"state saved to .*nonfinite\.pt"):
+        train(cfg)
+    assert (tmp_path / cfg.name / "nonfinite.pt").is_file()
