@@ -6,6 +6,7 @@ Usage::
     python -m edail_trl.make_demos --task maze2d                    # BFS + PD, 18,525 pairs
     python -m edail_trl.make_demos --task fetchpush-v4              # closed-loop, 20,000 pairs
     python -m edail_trl.make_demos --task handrotate                # CEM gaits picked by simulation, 10,000
+    python -m edail_trl.make_demos --task antreach                  # CEM gaits, replanned by simulation, 25,000
     python -m edail_trl.make_demos --task fetchpush --expert closed-loop --pairs 2000 --out /tmp/x.npz
 
 Episodes run in the task's own gymnasium env (the one ``make_env`` wraps), so the stored observations are
@@ -32,8 +33,9 @@ from edail_trl.envs import make_gym_env
 from edail_trl.experts import SCRIPTED, make_expert, run_episode
 
 #: the paper's full dataset sizes (Table II); fetchpush-v4 has no paper counterpart (400 × 50 steps);
-#: handrotate: DRAIL's ``hand_10000.pt`` size.
-PAPER_PAIRS = {"fetchpush": 20311, "maze2d": 18525, "fetchpush-v4": 20000, "handrotate": 10000}
+#: handrotate: DRAIL's ``hand_10000.pt`` size; antreach: 500 successful 50-step episodes (the episode never ends
+#: early, so every kept episode has 50 pairs).
+PAPER_PAIRS = {"fetchpush": 20311, "maze2d": 18525, "fetchpush-v4": 20000, "handrotate": 10000, "antreach": 25000}
 FETCH_THRESHOLD = 0.05
 
 

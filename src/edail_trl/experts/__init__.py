@@ -29,6 +29,7 @@ SCRIPTED: dict[str, tuple[str, ...]] = {
     "fetchpush-v4": ("closed-loop", "phased"),
     "maze2d": ("bfs",),
     "handrotate": ("planner", "gait"),
+    "antreach": ("planner", "gait"),
 }
 
 
@@ -44,6 +45,10 @@ def make_expert(task: str, kind: str | None = None) -> ScriptedExpert:
         return PhasedPushExpert(action_dim)
     if kind == "closed-loop":
         return ClosedLoopPushExpert(action_dim)
+    if task == "antreach":
+        from edail_trl.experts.ant_gait import AntGaitExpert, AntPlannerExpert
+
+        return AntPlannerExpert() if kind == "planner" else AntGaitExpert()
     if kind in ("planner", "gait"):
         from edail_trl.experts.hand_gait import HandGaitExpert, HandPlannerExpert
 
@@ -52,11 +57,15 @@ def make_expert(task: str, kind: str | None = None) -> ScriptedExpert:
 
 
 def __getattr__(name: str) -> Any:
-    # lazy, so that ``python -m edail_trl.experts.hand_gait`` does not import its module twice
+    # lazy, so that ``python -m edail_trl.experts.hand_gait`` (or ``ant_gait``) does not import its module twice
     if name in ("HandGaitExpert", "HandPlannerExpert"):
         from edail_trl.experts import hand_gait
 
         return getattr(hand_gait, name)
+    if name in ("AntGaitExpert", "AntPlannerExpert"):
+        from edail_trl.experts import ant_gait
+
+        return getattr(ant_gait, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -157,6 +166,8 @@ def as_policy(expert: ScriptedExpert) -> ExpertPolicy:
 
 __all__ = [
     "SCRIPTED",
+    "AntGaitExpert",
+    "AntPlannerExpert",
     "ClosedLoopPushExpert",
     "ExpertPolicy",
     "HandGaitExpert",
