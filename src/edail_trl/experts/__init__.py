@@ -96,6 +96,18 @@ def run_episode(env: gym.Env, expert: ScriptedExpert, seed: int | None = None) -
     return out
 
 
+def summarize_episodes(episodes: list[dict[str, Any]]) -> dict[str, float]:
+    """``episodes``, ``success`` (rate), ``first_success`` (mean step of the first success, over the successful
+    episodes) and ``length`` (mean) of a list of :func:`run_episode` results."""
+    first = [ep["first_success"] for ep in episodes if ep["first_success"] > 0]
+    return {
+        "episodes": float(len(episodes)),
+        "success": float(np.mean([ep["success"] for ep in episodes])),
+        "first_success": float(np.mean(first)) if first else float("nan"),
+        "length": float(np.mean([len(ep["action"]) for ep in episodes])),
+    }
+
+
 def evaluate_expert(
     task: str, kind: str | None = None, episodes: int = 200, *, seed: int = 0, **options
 ) -> dict[str, float]:
@@ -116,13 +128,7 @@ def evaluate_expert(
     expert = make_expert(task, kind)
     eps = [run_episode(env, expert, seed=seed + k) for k in range(episodes)]
     env.close()
-    first = [ep["first_success"] for ep in eps if ep["first_success"] > 0]
-    stats = {
-        "episodes": float(episodes),
-        "success": float(np.mean([ep["success"] for ep in eps])),
-        "first_success": float(np.mean(first)) if first else float("nan"),
-        "length": float(np.mean([len(ep["action"]) for ep in eps])),
-    }
+    stats = summarize_episodes(eps)
     if task.startswith("fetchpush"):
         ends = [np.linalg.norm(ep["next_observation"][-1][3:6] - ep["next_observation"][-1][-3:]) < 0.05 for ep in eps]
         stats["success_at_end"] = float(np.mean(ends))
@@ -166,6 +172,7 @@ def as_policy(expert: ScriptedExpert) -> ExpertPolicy:
 
 __all__ = [
     "SCRIPTED",
+    "summarize_episodes",
     "AntGaitExpert",
     "AntPlannerExpert",
     "ClosedLoopPushExpert",

@@ -365,23 +365,16 @@ def evaluate_gait(
     """Success over ``episodes`` real ``antreach`` episodes (seeds ``seed + k``), as ``evaluate_expert``, of the
     open-loop expert or (``planner``) of :class:`AntPlannerExpert` on the given (default: shipped) gaits."""
     from edail_trl.envs import make_gym_env
-    from edail_trl.experts import run_episode
+    from edail_trl.experts import run_episode, summarize_episodes
 
     env = make_gym_env("antreach", init_noise=init_noise)
     expert = AntPlannerExpert(bases, headings, **planner_options) if planner else AntGaitExpert(bases, headings)
     eps = [run_episode(env, expert, seed=seed + k) for k in range(episodes)]
     env.close()
-    first = [ep["first_success"] for ep in eps if ep["first_success"] > 0]
     closest = [float(np.hypot(*ep["next_observation"][:, 130:132].T).min()) for ep in eps]
     quat = [ep["next_observation"][:, 1:5] for ep in eps]  # torso quaternion: up-axis z = 1 - 2 (qx^2 + qy^2)
     upright = [bool((1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2) > 0.5).all()) for q in quat]
-    out = {
-        "episodes": float(episodes),
-        "success": float(np.mean([ep["success"] for ep in eps])),
-        "first_success": float(np.mean(first)) if first else float("nan"),
-        "closest_mean": float(np.mean(closest)),
-        "upright": float(np.mean(upright)),
-    }
+    out = {**summarize_episodes(eps), "closest_mean": float(np.mean(closest)), "upright": float(np.mean(upright))}
     if planner:
         out.update({k: float(v) for k, v in expert.stats.items()})
     return out

@@ -274,19 +274,13 @@ def evaluate_gait(
     """Success over ``episodes`` real ``handrotate`` episodes (seeds ``seed + k``), as ``evaluate_expert``,
     of the open-loop gait or (``planner``) of :class:`HandPlannerExpert` built on it."""
     from edail_trl.envs import make_gym_env
-    from edail_trl.experts import run_episode
+    from edail_trl.experts import run_episode, summarize_episodes
 
     env = make_gym_env("handrotate")
     expert = HandPlannerExpert(None if theta is None else theta) if planner else HandGaitExpert(theta)
     eps = [run_episode(env, expert, seed=seed + k) for k in range(episodes)]
     env.close()
-    first = [ep["first_success"] for ep in eps if ep["first_success"] > 0]
-    out = {
-        "episodes": float(episodes),
-        "success": float(np.mean([ep["success"] for ep in eps])),
-        "first_success": float(np.mean(first)) if first else float("nan"),
-        "length": float(np.mean([len(ep["action"]) for ep in eps])),
-    }
+    out = summarize_episodes(eps)
     if planner:
         out.update({k: float(v) for k, v in expert.stats.items()})
     return out
