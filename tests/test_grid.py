@@ -110,16 +110,17 @@ FAKE_RECIPE = textwrap.dedent('''
     a = p.parse_args()
     run = Path(a.output_dir) / a.run_name
     run.mkdir(parents=True, exist_ok=True)
+    def stop(*_):
+        (run / "checkpoint.pt").write_text("x")
+        print("stopped with a checkpoint", flush=True)
+        sys.exit(0)
+    if a.method in ("early", "slow"):  # the loop's graceful stop: checkpoint.pt, exit 0, no final.pt
+        signal.signal(signal.SIGTERM, stop)  # before "start" is traced: the tests signal once they see it
     trace = Path(a.output_dir) / "trace.txt"
     with trace.open("a") as fh:
         fh.write(f"start {a.run_name} {time.time()}\\n")
     print("hello from", a.run_name, "resume" if a.resume else "fresh", flush=True)
-    if a.method in ("early", "slow"):  # the loop's graceful stop: checkpoint.pt, exit 0, no final.pt
-        def stop(*_):
-            (run / "checkpoint.pt").write_text("x")
-            print("stopped with a checkpoint", flush=True)
-            sys.exit(0)
-        signal.signal(signal.SIGTERM, stop)
+    if a.method in ("early", "slow"):
         time.sleep(60 if a.method == "slow" else 0.1)
         stop()
     time.sleep(0.4)
