@@ -225,7 +225,10 @@ def test_ctrl_c_asks_every_running_run_to_checkpoint_once(tmp_path, fake_recipe)
     cmd = [sys.executable, str(ROOT / "recipes" / "grid.py"), "--tasks", "maze2d", "--methods", "slow",
            "--seeds", "0", "1", "2", "--jobs", "2", "--total-frames", "100", "--output-dir", str(out),
            "--recipe-cmd", fake_recipe]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # A shell's background job (`make test &`, nohup) inherits SIGINT as *ignored*, and Python then never
+    # installs its KeyboardInterrupt handler: give the grid the default disposition, as a terminal would.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     trace = out / "trace.txt"
     deadline = time.monotonic() + 60
     while not (trace.exists() and trace.read_text().count("start") == 2):
