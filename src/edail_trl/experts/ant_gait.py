@@ -59,6 +59,7 @@ from typing import Sequence
 
 import numpy as np
 
+from edail_trl.experts.gaits import perturbed_gaits, sinusoid_actions
 from edail_trl.experts.scripted import ScriptedExpert
 
 __all__ = [
@@ -79,9 +80,7 @@ def gait_actions(theta: np.ndarray, steps: int = MAX_STEPS) -> np.ndarray:
     p = np.asarray(theta, dtype=np.float64)
     if p.shape != (N_PARAMS,):
         raise ValueError(f"theta has shape {p.shape}, expected ({N_PARAMS},)")
-    offset, c, s, f = p[:ACT_DIM], p[ACT_DIM : 2 * ACT_DIM], p[2 * ACT_DIM : 3 * ACT_DIM], p[3 * ACT_DIM]
-    phase = 2.0 * np.pi * f * np.arange(steps)[:, None]
-    return np.clip(offset + c * np.cos(phase) + s * np.sin(phase), -1.0, 1.0)
+    return sinusoid_actions(p, steps)
 
 
 def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
@@ -225,11 +224,7 @@ def load_bases(path: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
 def gait_variants(theta: np.ndarray, count: int = 8, sigma: float = 0.05, seed: int = 0) -> np.ndarray:
     """``[count, 25]`` gaits: ``theta`` itself, then ``count - 1`` perturbations ``theta + sigma * N(0, 1)``
     (frequency: ``0.05 * sigma``) from ``numpy.random.default_rng(seed)``: deterministic."""
-    base = np.asarray(theta, dtype=np.float64)
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((count - 1, N_PARAMS)) * sigma
-    noise[:, 3 * ACT_DIM] *= 0.05
-    return np.concatenate([base[None], base + noise])
+    return perturbed_gaits(theta, count, sigma, seed)
 
 
 def _goal_heading(obs: np.ndarray) -> float:

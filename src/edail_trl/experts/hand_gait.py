@@ -50,6 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
+from edail_trl.experts.gaits import perturbed_gaits, sinusoid_actions
 from edail_trl.experts.scripted import ScriptedExpert
 
 __all__ = [
@@ -83,10 +84,7 @@ def gait_params(theta: np.ndarray, a0: float = A0_CENTRE) -> np.ndarray:
 
 def gait_actions(theta: np.ndarray, steps: int = MAX_STEPS, a0: float = A0_CENTRE) -> np.ndarray:
     """The gait's actions ``[steps, 20]`` for steps ``t = 0 .. steps-1`` (clipped to [-1, 1])."""
-    p = gait_params(theta, a0)
-    offset, c, s, f = p[:ACT_DIM], p[ACT_DIM : 2 * ACT_DIM], p[2 * ACT_DIM : 3 * ACT_DIM], p[3 * ACT_DIM]
-    phase = 2.0 * np.pi * f * np.arange(steps)[:, None]
-    return np.clip(offset + c * np.cos(phase) + s * np.sin(phase), -1.0, 1.0)
+    return sinusoid_actions(gait_params(theta, a0), steps)
 
 
 def block_angle(obs: np.ndarray) -> float:
@@ -138,11 +136,7 @@ class HandGaitExpert(ScriptedExpert):
 def gait_variants(theta: np.ndarray, count: int = 16, sigma: float = 0.1, seed: int = 0) -> np.ndarray:
     """``[count, 61]`` gaits: ``theta`` itself, then ``count - 1`` perturbations ``theta + sigma * N(0, 1)``
     (frequency: ``0.05 * sigma``) from ``numpy.random.default_rng(seed)``: deterministic."""
-    base = gait_params(theta)
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((count - 1, N_BASE)) * sigma
-    noise[:, 3 * ACT_DIM] *= 0.05
-    return np.concatenate([base[None], base + noise])
+    return perturbed_gaits(gait_params(theta), count, sigma, seed)
 
 
 class HandPlannerExpert(ScriptedExpert):
