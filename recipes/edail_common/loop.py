@@ -316,6 +316,11 @@ def train(cfg: Config) -> dict[str, float]:
                      rng=torch.get_rng_state(), config=dataclasses.asdict(cfg))
         save_checkpoint(path, state)
 
+    def stop_nonfinite(what: str) -> None:
+        checkpoint(run_dir / "nonfinite.pt")
+        raise FloatingPointError(f"non-finite {what} at {frames} frames; state saved to "
+                                 f"{run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
+
     def run_eval() -> dict[str, float]:
         eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
         eval_vecnorm.freeze()
@@ -338,17 +343,13 @@ def train(cfg: Config) -> dict[str, float]:
             iteration += 1
             t1 = time.perf_counter()
             if not all(torch.isfinite(batch[k]).all() for k in (OBS, ACT)):  # before it reaches D, GAE, PPO
-                checkpoint(run_dir / "nonfinite.pt")
-                raise FloatingPointError(f"non-finite observation or action collected at {frames} frames; state "
-                                         f"saved to {run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
+                stop_nonfinite("observation or action collected")
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
             metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm)
             t4 = time.perf_counter()
             bad = [k for k, v in metrics.items() if k.startswith(("disc/loss", "ppo/loss")) and not math.isfinite(v)]
             if bad:  # stop before a broken state can overwrite checkpoint.pt
-                checkpoint(run_dir / "nonfinite.pt")
-                raise FloatingPointError(f"non-finite {', '.join(bad)} at {frames} frames; state saved to "
-                                         f"{run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
+                stop_nonfinite(", ".join(bad))
             # 6. log / eval / checkpoint
             d = torch.sigmoid(batch["disc_logit"])
             metrics.update(episode_stats(batch))
