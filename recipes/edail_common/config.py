@@ -44,6 +44,11 @@ class Config:
                                 "is collected during the update (policy lag); see docs/benchmarks.md",
                         choices=COLLECTORS)
     collector_workers: int = _f(2, "worker processes of the multisync / async collectors")
+    obs_norm_decay: float = _f(0.9999, "decay per frame of the observation normaliser's running mean/var "
+                                       "(VecNormV2; memory ~1/(1-decay) frames; 1.0: count-based, the reference's "
+                                       "VecNormalize)")
+    obs_clip: float = _f(0.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
+                              "batches (0: no clip; reference: 10)")
     # --- discriminator (DRAIL diffusion classifier) -----------------------------------------------------
     disc_hidden: int = _f(1024, "width of the denoiser MLP (Table I 'D Hidden Dim')")
     disc_depth: int = _f(3, "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see docs/concepts.md)")
@@ -117,6 +122,10 @@ class Config:
         if self.frames_per_batch % self.num_envs:
             raise ValueError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
                              f"num_envs ({self.num_envs})")
+        if not 0.0 < self.obs_norm_decay <= 1.0:
+            raise ValueError(f"obs_norm_decay must be in (0, 1], got {self.obs_norm_decay}")
+        if not (math.isfinite(self.obs_clip) and self.obs_clip >= 0.0):
+            raise ValueError(f"obs_clip must be finite and >= 0 (0: no clip), got {self.obs_clip}")
         if self.collector_workers <= 0:
             raise ValueError(f"collector_workers must be positive, got {self.collector_workers}")
         if self.collector == "multisync" and (self.num_envs % self.collector_workers

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-from torchrl.envs import TransformedEnv, VecNormV2
+from torchrl.envs import ClipTransform, Compose, Transform, TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import normalize_observation
@@ -83,7 +83,7 @@ def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.o
             agent_idx = agent_perm[k * bs:(k + 1) * bs]
             if agent_idx.numel() < bs:
                 break
-            pairs = {"expert": normalize_observation(expert[exp_idx], vecnorm),
+            pairs = {"expert": normalize_observation(expert[exp_idx], vecnorm, clip=cfg.obs_clip or None),
                      "agent": agent[agent_idx]}
             if cfg.exploratory and len(split) >= bs:  # used as soon as the buffer holds one batch
                 pairs["exploratory"] = split.sample(bs)
@@ -162,15 +162,28 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
 
 
+def make_obs_norm(obs_norm_decay: float = 0.9999, obs_clip: float = 0.0, stats: TensorDictBase | None = None,
+                  lock: Any = None) -> tuple[Transform, StableVecNorm]:
+    """The observation normaliser: ``StableVecNorm`` (one set of stats for all envs), then a ``ClipTransform``
+    to ``±obs_clip`` when ``obs_clip > 0`` (the reference's VecNormalize: count-based, clip 10).
+    Returns ``(transform to append to the env, the StableVecNorm)``."""
+    vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
+                            lock=lock)
+    if not obs_clip:
+        return vecnorm, vecnorm
+    return Compose(vecnorm, ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip)), vecnorm
+
+
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
-                   stats: TensorDictBase | None = None, lock: Any = None) -> TransformedEnv:
-    """The training env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for all envs).
+                   stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 0.9999,
+                   obs_clip: float = 0.0) -> TransformedEnv:
+    """The training env: ``make_env`` + :func:`make_obs_norm` on the observation.
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
     build their env with this module-level function, so every worker updates the same statistics).
     """
-    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True, shared_data=stats, lock=lock)
-    return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), vecnorm)
+    norm, _ = make_obs_norm(obs_norm_decay, obs_clip, stats=stats, lock=lock)
+    return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), norm)
 
 
 def share_vecnorm_stats(vecnorm: VecNormV2) -> TensorDictBase:
@@ -221,7 +234,8 @@ def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: 
     workers = cfg.collector_workers
     per_worker = cfg.num_envs // workers if cfg.collector == "multisync" else cfg.num_envs
     env_kwargs = [dict(task=cfg.task, num_envs=per_worker, seed=cfg.seed + i * per_worker,
-                       init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock) for i in range(workers)]
+                       init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock, obs_norm_decay=cfg.obs_norm_decay,
+                       obs_clip=cfg.obs_clip) for i in range(workers)]
     # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
     # function itself is cloudpickled, which would copy tensors bound into it.
     common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
@@ -263,12 +277,13 @@ def train(cfg: Config) -> dict[str, float]:
     torch.set_num_threads(cfg.threads)
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
-    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)  # one set of stats for all envs
-    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise), vecnorm)
-    eval_vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)
+    train_norm, vecnorm = make_obs_norm(cfg.obs_norm_decay, cfg.obs_clip)  # one set of stats for all envs
+    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise),
+                               train_norm)
+    eval_norm, eval_vecnorm = make_obs_norm(cfg.obs_norm_decay, cfg.obs_clip)
     eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000,
                                        init_noise=cfg.init_noise),
-                              eval_vecnorm)
+                              eval_norm)
     obs_dim = train_env.observation_spec[OBS].shape[-1]
     act_dim = train_env.action_spec.shape[-1]
 
