@@ -176,6 +176,28 @@ def test_state_dict_roundtrip_resumes_exactly(pendulum_batch):
         torch.testing.assert_close(pa, pb)
 
 
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_time_limit_bootstrap_or_terminal(bootstrap):
+    """One 2-step episode cut by the time limit, critic V = 1 everywhere, gamma 0.5, lambda 1, reward 1:
+    bootstrapping gives value targets (1 + 0.5 * (1 + 0.5 * 1), 1 + 0.5 * 1); treating the time limit as a
+    terminal gives (1 + 0.5 * 1, 1)."""
+    from torchrl.modules import ValueOperator
+    head = nn.Linear(1, 1)
+    nn.init.zeros_(head.weight)
+    nn.init.ones_(head.bias)
+    critic = ValueOperator(head, in_keys=["observation"])
+    actor, _ = make_actor_critic(1, 1)
+    ppo = PPOUpdater(actor, critic, gamma=0.5, lmbda=1.0, normalize_advantage=False,
+                     bootstrap_truncation=bootstrap)
+    flags = lambda *v: torch.tensor(v).view(1, 2, 1)  # noqa: E731
+    batch = TensorDict({"observation": torch.zeros(1, 2, 1),
+                        "next": {"observation": torch.zeros(1, 2, 1), "reward": torch.ones(1, 2, 1),
+                                 "done": flags(False, True), "truncated": flags(False, True),
+                                 "terminated": flags(False, False)}}, batch_size=[1, 2])
+    targets = ppo.compute_advantage(batch)["value_target"].flatten().tolist()
+    assert targets == ([1.75, 1.5] if bootstrap else [1.5, 1.0])
+
+
 def test_running_return_scaler_matches_sb3_formula():
     r = torch.tensor([[1.0, 2.0, 3.0, 4.0]]).unsqueeze(-1)
     d = torch.tensor([[False, True, False, False]]).unsqueeze(-1)

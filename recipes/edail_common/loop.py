@@ -135,7 +135,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     iterations = -(-cfg.total_frames // cfg.frames_per_batch)
     ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
-                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations)
+                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
+                     bootstrap_truncation=cfg.bootstrap_truncation)
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo)
 
 

@@ -98,6 +98,12 @@ class PPOUpdater:
         adam_eps: Adam epsilon (reference 1e-12).
         normalize_advantage: per-rollout advantage normalisation.
         reward_key: reward entry read under ``"next"`` by GAE and the loss.
+        bootstrap_truncation: ``True`` (default): GAE bootstraps from the value at a time-limit end
+            (``("next", "terminated")`` stops it). ``False``: every episode end stops it, as in the
+            reference for FetchPush, HandRotate and Maze2D, whose time limits sit under other wrappers and
+            so count as true terminals (``shared/notes/reference-implementation.md`` §5). With a mostly
+            positive per-step reward and episodes that end at success, bootstrapping at the time limit
+            makes success cost the whole continuation value (survival bias), not just the steps left.
     """
 
     def __init__(
@@ -120,6 +126,7 @@ class PPOUpdater:
         adam_eps: float = 1e-12,
         normalize_advantage: bool = True,
         reward_key: NestedKey = "reward",
+        bootstrap_truncation: bool = True,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.epochs, self.num_minibatches = int(epochs), int(num_minibatches)
@@ -145,6 +152,9 @@ class PPOUpdater:
         if reward_key != "reward":
             self.loss.set_keys(reward=reward_key)
             self.gae.set_keys(reward=reward_key)
+        self.bootstrap_truncation = bootstrap_truncation
+        if not bootstrap_truncation:  # GAE reads ("next", "done") where it would read ("next", "terminated")
+            self.gae.set_keys(terminated=self.gae.tensor_keys.done)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr, eps=adam_eps, foreach=True)
         if total_updates is None:
             factor = lambda k: 1.0  # noqa: E731
