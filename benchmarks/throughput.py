@@ -42,16 +42,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
 import torch  # noqa: E402
-from torchrl.envs import TransformedEnv  # noqa: E402
 
 from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
 from edail_common.loop import (  # noqa: E402
-    ACT, OBS, build_components, close_collector, imitation_update, make_collector, reseed_collector,
+    ACT, OBS, build_components, close_collector, env_vecnorm, imitation_update, make_collector, make_train_env,
+    reseed_collector,
 )
 from edail_common.methods import apply_method  # noqa: E402
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
-from edail_trl.envs import make_env, make_gym_env  # noqa: E402
-from edail_trl.normalization import StableVecNorm  # noqa: E402
+from edail_trl.envs import make_gym_env  # noqa: E402
 
 _CLK = os.sysconf("SC_CLK_TCK")
 
@@ -189,9 +188,9 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
     """One block of (b) ``collect``, (c) ``ppo``, (d) ``edail`` or their ``*-before`` variants."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    vecnorm = StableVecNorm(in_keys=[OBS], reduce_batch_dims=True)  # as train() builds it
-    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise),
-                               vecnorm)
+    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
+                               obs_clip=cfg.obs_clip)  # as train() builds it
+    vecnorm = env_vecnorm(train_env)
     obs_dim, act_dim = train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1]
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
     expert = expert_pairs(cfg.demos or cfg.task, cfg.demo_fraction, cfg.seed)

@@ -103,20 +103,20 @@ def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     """``obs_norm_decay=1`` is count-based (every frame weighs the same); ``obs_clip`` clips the env's
     normalised observations and the expert batches alike."""
     import torch
-    from edail_common.loop import make_obs_norm, make_train_env
+    from edail_common.loop import env_vecnorm, make_train_env
     from tensordict import TensorDict
     from edail_trl import StableVecNorm, normalize_observation
 
     env = make_train_env("maze2d", num_envs=2, seed=0, obs_norm_decay=1.0, obs_clip=0.5)
-    vecnorm = next(t for t in env.transform if isinstance(t, StableVecNorm))
+    vecnorm = env_vecnorm(env)
     rollout = env.rollout(20, break_when_any_done=False)
     assert rollout["observation"].abs().max() <= 0.5 and (rollout["observation"].abs() == 0.5).any()
     expert = TensorDict(observation=torch.full((3, 6), 100.0), batch_size=[3])
     assert torch.equal(normalize_observation(expert, vecnorm, clip=0.5)["observation"], torch.full((3, 6), 0.5))
     env.close()
 
-    _, count_based = make_obs_norm(obs_norm_decay=1.0)
-    _, ema = make_obs_norm(obs_norm_decay=0.9999)
+    count_based = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
+    ema = StableVecNorm(in_keys=["observation"], decay=0.9999, reduce_batch_dims=True)  # as make_train_env
     for vn in (count_based, ema):
         vn._maybe_stateful_init(TensorDict(observation=torch.zeros(8, 1), batch_size=[8]))
         for value, steps in ((0.0, 5000), (1.0, 1250)):  # 40k frames of 0, then 10k frames of 1

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-from torchrl.envs import ClipTransform, Compose, Transform, TransformedEnv, VecNormV2
+from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import normalize_observation
@@ -163,28 +163,28 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
 
 
-def make_obs_norm(obs_norm_decay: float = 0.9999, obs_clip: float = 0.0, stats: TensorDictBase | None = None,
-                  lock: Any = None) -> tuple[Transform, StableVecNorm]:
-    """The observation normaliser: ``StableVecNorm`` (one set of stats for all envs), then a ``ClipTransform``
-    to ``±obs_clip`` when ``obs_clip > 0`` (the reference's VecNormalize: count-based, clip 10).
-    Returns ``(transform to append to the env, the StableVecNorm)``."""
-    vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
-                            lock=lock)
-    if not obs_clip:
-        return vecnorm, vecnorm
-    return Compose(vecnorm, ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip)), vecnorm
-
-
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
                    stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 0.9999,
                    obs_clip: float = 0.0) -> TransformedEnv:
-    """The training env: ``make_env`` + :func:`make_obs_norm` on the observation.
+    """A training (or evaluation) env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for
+    all envs, decay ``obs_norm_decay``; 1.0 is count-based), then a ``ClipTransform`` to ``±obs_clip`` when
+    ``obs_clip > 0`` (the reference's VecNormalize: count-based, clip 10). :func:`env_vecnorm` finds the
+    normaliser again.
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
     build their env with this module-level function, so every worker updates the same statistics).
     """
-    norm, _ = make_obs_norm(obs_norm_decay, obs_clip, stats=stats, lock=lock)
-    return TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), norm)
+    vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
+                            lock=lock)
+    env = TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), vecnorm)
+    if obs_clip:
+        env.append_transform(ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip))
+    return env
+
+
+def env_vecnorm(env: TransformedEnv) -> StableVecNorm:
+    """The observation normaliser of a :func:`make_train_env` env."""
+    return next(t for t in env.transform if isinstance(t, StableVecNorm))
 
 
 def share_vecnorm_stats(vecnorm: VecNormV2) -> TensorDictBase:
@@ -278,13 +278,11 @@ def train(cfg: Config) -> dict[str, float]:
     torch.set_num_threads(cfg.threads)
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
-    train_norm, vecnorm = make_obs_norm(cfg.obs_norm_decay, cfg.obs_clip)  # one set of stats for all envs
-    train_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, init_noise=cfg.init_noise),
-                               train_norm)
-    eval_norm, eval_vecnorm = make_obs_norm(cfg.obs_norm_decay, cfg.obs_clip)
-    eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000,
-                                       init_noise=cfg.init_noise),
-                              eval_norm)
+    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
+    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm)
+    vecnorm = env_vecnorm(train_env)  # one set of stats for all envs
+    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
+    eval_vecnorm = env_vecnorm(eval_env)
     obs_dim = train_env.observation_spec[OBS].shape[-1]
     act_dim = train_env.action_spec.shape[-1]
 

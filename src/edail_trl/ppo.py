@@ -152,7 +152,6 @@ class PPOUpdater:
         if reward_key != "reward":
             self.loss.set_keys(reward=reward_key)
             self.gae.set_keys(reward=reward_key)
-        self.bootstrap_truncation = bootstrap_truncation
         if not bootstrap_truncation:  # GAE reads ("next", "done") where it would read ("next", "terminated")
             self.gae.set_keys(terminated=self.gae.tensor_keys.done)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr, eps=adam_eps, foreach=True)
