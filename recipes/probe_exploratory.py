@@ -1,0 +1,97 @@
+"""What is in a FetchPush run's exploratory buffer, and how a discriminator scores it.
+
+    python recipes/probe_exploratory.py runs/grid/edail_fetchpush_0.01_s1/final.pt \
+        --score-with runs/grid/drail_fetchpush_0.01_s1/final.pt
+
+For the checkpoint of an EDAIL FetchPush run it prints:
+
+* the agent's mean block height, from the observation normaliser's running mean (entry 5 of the 16-d
+  observation; the block rests on the table at z = 0.425, so a lower mean means blocks knocked off the table);
+* how many of the buffer's pairs have the block below the table (z < 0.4);
+* D (each logit averaged over ``--draws`` (t, eps) draws) on the run's expert subset, on the buffer's
+  off-table and on-table pairs, with the mean largest |normalised feature| of each set;
+
+and the same D columns for every ``--score-with`` checkpoint (e.g. a DRAIL run, whose D never trained on
+exploratory positives), each with its own normaliser statistics. The buffer stores observations normalised with
+the statistics in force when they were selected; they are mapped back with the checkpoint's final statistics,
+which is exact for a count-based normaliser and an approximation for the recipes' EMA (docs/concepts.md §6).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config  # noqa: E402
+from edail_common.methods import METHODS, build_discriminator  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+
+from edail_trl.data import load_demos, subset_demos  # noqa: E402
+
+BLOCK_Z, TABLE_Z = 5, 0.4  # observation entry of the block's height; below this the block is off the table
+
+
+def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, std) of the observation from a checkpoint's ``StableVecNorm`` state (``var`` holds E[x^2])."""
+    state = ckpt["vecnorm"]["_extra_state"]
+    loc, second = state["loc.-|-.observation"], state["var.-|-.observation"]
+    return loc, (second - loc ** 2).clamp_min(0).sqrt().clamp_min(1e-4)
+
+
+@torch.no_grad()
+def mean_d(disc, obs: torch.Tensor, act: torch.Tensor, draws: int) -> float:
+    """Mean over pairs of sigmoid(logit averaged over ``draws`` calls)."""
+    if obs.shape[0] == 0:
+        return float("nan")
+    td = TensorDict(observation=obs, action=act, batch_size=[obs.shape[0]])
+    logits = torch.stack([disc(td.clone())["disc_logit"] for _ in range(draws)])
+    return torch.sigmoid(logits.mean(0)).mean().item()
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="an EDAIL FetchPush checkpoint.pt / final.pt")
+    p.add_argument("--score-with", type=Path, nargs="*", default=[], help="other runs' checkpoints whose D to use")
+    p.add_argument("--draws", type=int, default=8, help="(t, eps) draws averaged per logit")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    torch.manual_seed(args.seed)
+
+    ckpt = load_checkpoint(args.checkpoint)
+    cfg = Config(**ckpt["config"])
+    if cfg.task != "fetchpush":
+        raise SystemExit(f"probe_exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
+                         f"got task {cfg.task!r}")
+    loc, std = normaliser(ckpt)
+    storage = ckpt["split"]["_extra_state"]["buffer"]["_storage"]
+    n = storage["_len"]
+    obs = storage["_storage"]["observation"][:n] * std + loc
+    act = storage["_storage"]["action"][:n]
+    off = obs[:, BLOCK_Z] < TABLE_Z
+    expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
+    print(f"{args.checkpoint}: {ckpt['frames']} frames; agent block height (normaliser mean) "
+          f"{loc[BLOCK_Z]:.3f}; buffer {n} pairs, {int(off.sum())} ({off.float().mean():.0%}) with the block "
+          f"below the table")
+    sets = {"expert subset": (expert["observation"], expert["action"]),
+            "buffer off-table": (obs[off], act[off]), "buffer on-table": (obs[~off], act[~off])}
+    for path in [args.checkpoint, *args.score_with]:
+        other = ckpt if path == args.checkpoint else load_checkpoint(path)
+        other_cfg = Config(**other["config"])
+        disc = build_discriminator(METHODS[other_cfg.method], other_cfg, obs.shape[-1], act.shape[-1])
+        disc.load_state_dict(other["disc"])
+        mu, sd = normaliser(other)
+        cells = []
+        for name, (o, a) in sets.items():
+            z = (o - mu) / sd
+            absmax = z.abs().amax(-1).mean().item() if len(z) else float("nan")
+            cells.append(f"{name}: D {mean_d(disc, z, a, args.draws):.3f}, max|z| {absmax:.1f}")
+        print(f"  D of {path} ({other_cfg.method}): " + "; ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
