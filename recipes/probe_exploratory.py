@@ -69,11 +69,14 @@ def main(argv: list[str] | None = None) -> None:
                          f"got task {cfg.task!r}")
     loc, std = normaliser(ckpt)
     storage = ckpt["split"]["_extra_state"]["buffer"]["_storage"]
-    n = storage["_len"]
-    obs = storage["_storage"]["observation"][:n] * std + loc
-    act = storage["_storage"]["action"][:n]
-    off = obs[:, BLOCK_Z] < TABLE_Z
+    n = storage["_len"] if storage["initialized"] else 0
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
+    if n:
+        obs = storage["_storage"]["observation"][:n] * std + loc
+        act = storage["_storage"]["action"][:n]
+    else:  # nothing selected yet (e.g. a smoke run)
+        obs, act = expert["observation"][:0], expert["action"][:0]
+    off = obs[:, BLOCK_Z] < TABLE_Z
     print(f"{args.checkpoint}: {ckpt['frames']} frames; agent block height (normaliser mean) "
           f"{loc[BLOCK_Z]:.3f}; buffer {n} pairs, {int(off.sum())} ({off.float().mean():.0%}) with the block "
           f"below the table")
