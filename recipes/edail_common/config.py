@@ -66,8 +66,9 @@ class Config:
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
     explore_capacity: int = _f(4096, "FIFO capacity of the exploratory buffer (reference: 1024)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
-    negatives: str = _f("below_tau", "agent pairs used as negatives: 'below_tau' (paper) or 'all' (code)",
-                        choices=("below_tau", "all"))
+    negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
+                               "paper's pi_n, D < tau; it let the exploratory buffer lock onto off-table "
+                               "FetchPush states, docs/results.md)", choices=("below_tau", "all"))
     reward_norm: bool = _f(True, "divide the IL reward by the std of its discounted return (reference)")
     # --- PPO ---------------------------------------------------------------------------------------------
     ppo_hidden: int = _f(256, "width of the 2-hidden-layer tanh actor and critic (Table I 'PPO Hidden Dim')")
