@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import torch
@@ -32,15 +33,19 @@ from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
+from edail_trl.normalization import StableVecNorm  # noqa: E402
 
 BLOCK_Z, TABLE_Z = 5, 0.4  # observation entry of the block's height; below this the block is off the table
 
 
 def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean, std) of the observation from a checkpoint's ``StableVecNorm`` state (``var`` holds E[x^2])."""
-    state = ckpt["vecnorm"]["_extra_state"]
-    loc, second = state["loc.-|-.observation"], state["var.-|-.observation"]
-    return loc, (second - loc ** 2).clamp_min(0).sqrt().clamp_min(1e-4)
+    """(loc, scale) of the observation, as the run's ``StableVecNorm`` computes them from its checkpointed state."""
+    cfg = Config(**ckpt["config"])
+    vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
+    with warnings.catch_warnings():  # "not initialized and not shared": only matters for collector workers
+        warnings.simplefilter("ignore", UserWarning)
+        vecnorm.load_state_dict(ckpt["vecnorm"])
+    return vecnorm.loc["observation"], vecnorm.scale["observation"]
 
 
 @torch.no_grad()
