@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import aggregate  # noqa: E402
 import grid  # noqa: E402
+import window_means  # noqa: E402
 from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec  # noqa: E402
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
 from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
@@ -347,3 +348,43 @@ def test_aggregation_group_by_extra_field_and_cli(synthetic_runs, tmp_path, caps
     text = out.read_text()
     assert "| maze2d | edail | 0.4 | 2 | 60.0 ± 10.0 |" in text and "| maze2d | edail | 3.0 | 1 | 90.0 ± 0.0 |" in text
     assert not (tmp_path / "figures").exists()
+
+
+# ---- window means -----------------------------------------------------------------------------------------------
+
+def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsys):
+    import gzip
+
+    rows = [{"frames": 0, "train/success_rate": 0.0}, {"frames": 150, "train/success_rate": 0.1},
+            {"frames": 199, "train/success_rate": float("nan")}, {"frames": 200, "eval/success_rate": 0.5},
+            {"frames": 250, "train/success_rate": 0.3}, {"frames": 390, "train/success_rate": 0.5}]
+    text = "".join(json.dumps(r) + "\n" for r in rows)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "metrics.jsonl").write_text(text)
+    (tmp_path / "b").mkdir()
+    with gzip.open(tmp_path / "b" / "metrics.jsonl.gz", "wt") as f:
+        f.write(text + json.dumps({"frames": 420, "train/success_rate": 1.0}) + "\n")
+    # window 0: mean(0.0, 0.1) (NaN skipped); window 1: mean(0.3, 0.5); the eval row has no train metric
+    assert window_means.window_means(window_means.read_rows(tmp_path / "a"), "train/success_rate", 200) == \
+        pytest.approx({0: 0.05, 1: 0.4})
+    table = window_means.main([str(tmp_path / "a"), str(tmp_path / "b" / "metrics.jsonl.gz"), "--window", "200"])
+    assert table.splitlines()[0] == "| run | 0–0.0002M | 0.0002–0.0004M | 0.0004–0.0006M |"
+    assert "| a | 5.0 | 40.0 | – |" in table and "| b | 5.0 | 40.0 | 100.0 |" in table
+    assert table in capsys.readouterr().out
+
+
+def test_window_means_docstring_example_runs():
+    import doctest
+
+    result = doctest.testmod(window_means)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_window_means_errors_name_the_problem(tmp_path):
+    with pytest.raises(FileNotFoundError, match="holds neither metrics.jsonl nor metrics.jsonl.gz"):
+        window_means.read_rows(tmp_path)
+    with pytest.raises(ValueError, match="window must be positive, got 0"):
+        window_means.window_means([], "m", 0)
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "other": 1.0}) + "\n")
+    with pytest.raises(ValueError, match="no run logged the metric"):
+        window_means.main([str(tmp_path)])

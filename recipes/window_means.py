@@ -1,0 +1,89 @@
+"""Means of a logged metric per fixed frame window, one markdown row per run.
+
+    python recipes/window_means.py runs/exp/edail_fetchpush_0.01_s0 docs/results/exp/*/ --metric train/success_rate
+
+Each argument is a run directory (holding ``metrics.jsonl`` or ``metrics.jsonl.gz``, as committed under
+``docs/results/``) or such a file. A row's ``frames`` puts it in window ``floor(frames / window)``; a window's
+value is the plain mean of the metric over its rows (NaN rows skipped: an iteration with no finished episode
+logs NaN success). ``--scale 100`` prints percentages. This is how the training-success tables of
+docs/results.md are computed.
+"""
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import math
+from pathlib import Path
+
+
+def metrics_file(path: Path) -> Path:
+    """``path`` itself if it is a file, else the run directory's ``metrics.jsonl`` (or its ``.gz`` copy)."""
+    if path.is_file():
+        return path
+    for name in ("metrics.jsonl", "metrics.jsonl.gz"):
+        if (path / name).is_file():
+            return path / name
+    raise FileNotFoundError(f"{path} holds neither metrics.jsonl nor metrics.jsonl.gz")
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The logged rows of a run directory or metrics file (gzipped or not)."""
+    file = metrics_file(path)
+    opener = gzip.open if file.suffix == ".gz" else open
+    with opener(file, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def window_means(rows: list[dict], metric: str, window: float) -> dict[int, float]:
+    """``{k: mean of metric over the rows with k*window <= frames < (k+1)*window}``, NaNs skipped.
+
+    >>> rows = [{"frames": 0, "m": 1.0}, {"frames": 5, "m": 3.0}, {"frames": 10, "m": float("nan")},
+    ...         {"frames": 12, "m": 4.0}, {"frames": 25}]
+    >>> window_means(rows, "m", 10)
+    {0: 2.0, 1: 4.0}
+    """
+    if window <= 0:
+        raise ValueError(f"window must be positive, got {window}")
+    sums: dict[int, list[float]] = {}
+    for row in rows:
+        value = row.get(metric)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            continue
+        sums.setdefault(int(row["frames"] // window), []).append(float(value))
+    return {k: sum(v) / len(v) for k, v in sorted(sums.items())}
+
+
+def markdown_table(runs: list[tuple[str, dict[int, float]]], window: float, scale: float, digits: int) -> str:
+    """One row per run, one column per window that any run reached; '–' where a run has no value."""
+    windows = sorted({k for _, means in runs for k in means})
+    if not windows:
+        raise ValueError("no run logged the metric")
+    header = ["run"] + [f"{k * window / 1e6:g}–{(k + 1) * window / 1e6:g}M" for k in windows]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, means in runs:
+        cells = [f"{means[k] * scale:.{digits}f}" if k in means else "–" for k in windows]
+        lines.append("| " + " | ".join([name] + cells) + " |")
+    return "\n".join(lines)
+
+
+def run_name(path: Path) -> str:
+    return path.parent.name if path.is_file() else path.name
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path, help="run directories or metrics.jsonl(.gz) files")
+    parser.add_argument("--metric", default="train/success_rate")
+    parser.add_argument("--window", type=float, default=2e5, help="window width in frames")
+    parser.add_argument("--scale", type=float, default=100.0, help="multiply the means (100: percent)")
+    parser.add_argument("--digits", type=int, default=1)
+    args = parser.parse_args(argv)
+    runs = [(run_name(p), window_means(read_rows(p), args.metric, args.window)) for p in args.runs]
+    table = markdown_table(runs, args.window, args.scale, args.digits)
+    print(table)
+    return table
+
+
+if __name__ == "__main__":
+    main()
