@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plot_curves import aggregate, read_curve, save_figure
+from plot_curves import aggregate, read_curve, read_rows, save_figure
 
 RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
 DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
@@ -55,7 +55,7 @@ def load_run(path: Path, metric: str | None = None) -> RunData | None:
     """The evaluations of ``metric`` (default: the task's) in one run, or None if it has none yet."""
     config = json.loads((path / "config.json").read_text())
     metric = metric or task_metric(config["task"])
-    rows = [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = read_rows(path)
     last = max((int(r["frames"]) for r in rows), default=0)
     try:
         frames, values = read_curve(path, metric)

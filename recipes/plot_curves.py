@@ -7,6 +7,7 @@ Runs are grouped by their name without the ``_s<seed>`` suffix; each group is on
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import re
 from collections import defaultdict
@@ -15,12 +16,30 @@ from pathlib import Path
 import numpy as np
 
 
+def metrics_file(path: Path) -> Path:
+    """``path`` itself if it is a file, else the run directory's ``metrics.jsonl`` (or its ``.gz`` copy, as
+    committed under ``docs/results/``)."""
+    if path.is_file():
+        return path
+    for name in ("metrics.jsonl", "metrics.jsonl.gz"):
+        if (path / name).is_file():
+            return path / name
+    raise FileNotFoundError(f"{path} holds neither metrics.jsonl nor metrics.jsonl.gz")
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The logged rows of a run directory or metrics file (gzipped or not)."""
+    file = metrics_file(path)
+    opener = gzip.open if file.suffix == ".gz" else open
+    with opener(file, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
 def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, values) of ``metric`` in ``run_dir/metrics.jsonl``; rows without it are skipped."""
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
-    rows = [r for r in rows if metric in r]
+    """(frames, values) of ``metric`` in a run's metrics file; rows without it are skipped."""
+    rows = [r for r in read_rows(run_dir) if metric in r]
     if not rows:
-        raise ValueError(f"{run_dir}/metrics.jsonl has no {metric!r} entries")
+        raise ValueError(f"{metrics_file(run_dir)} has no {metric!r} entries")
     return np.array([r["frames"] for r in rows], float), np.array([r[metric] for r in rows], float)
 
 
@@ -70,7 +89,7 @@ def save_figure(fig, ax, out: Path, *, ylabel: str, title: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("runs", nargs="+", type=Path, help="run directories holding metrics.jsonl")
+    parser.add_argument("runs", nargs="+", type=Path, help="run directories holding metrics.jsonl(.gz)")
     parser.add_argument("--metric", default="eval/success_rate")
     parser.add_argument("--out", type=Path, default=Path("curve.png"))
     parser.add_argument("--title", default=None)

@@ -11,28 +11,10 @@ docs/results.md are computed.
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
 import math
 from pathlib import Path
 
-
-def metrics_file(path: Path) -> Path:
-    """``path`` itself if it is a file, else the run directory's ``metrics.jsonl`` (or its ``.gz`` copy)."""
-    if path.is_file():
-        return path
-    for name in ("metrics.jsonl", "metrics.jsonl.gz"):
-        if (path / name).is_file():
-            return path / name
-    raise FileNotFoundError(f"{path} holds neither metrics.jsonl nor metrics.jsonl.gz")
-
-
-def read_rows(path: Path) -> list[dict]:
-    """The logged rows of a run directory or metrics file (gzipped or not)."""
-    file = metrics_file(path)
-    opener = gzip.open if file.suffix == ".gz" else open
-    with opener(file, "rt") as f:
-        return [json.loads(line) for line in f if line.strip()]
+from plot_curves import read_rows
 
 
 def window_means(rows: list[dict], metric: str, window: float) -> dict[int, float]:

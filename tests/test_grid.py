@@ -21,6 +21,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import aggregate  # noqa: E402
 import grid  # noqa: E402
+import plot_curves  # noqa: E402
 import window_means  # noqa: E402
 from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec  # noqa: E402
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
@@ -371,6 +372,8 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     assert table.splitlines()[0] == "| run | 0–0.0002M | 0.0002–0.0004M | 0.0004–0.0006M |"
     assert "| a | 5.0 | 40.0 | – |" in table and "| b | 5.0 | 40.0 | 100.0 |" in table
     assert table in capsys.readouterr().out
+    frames, values = plot_curves.read_curve(tmp_path / "b", "train/success_rate")  # the curves read .gz too
+    assert frames.tolist() == [0, 150, 199, 250, 390, 420] and values[-1] == 1.0
 
 
 def test_window_means_docstring_example_runs():
