@@ -43,8 +43,13 @@ def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([r["frames"] for r in rows], float), np.array([r[metric] for r in rows], float)
 
 
+def run_name(path: Path) -> str:
+    """The run's name: its directory's, also when ``path`` is the metrics file inside it."""
+    return path.parent.name if path.is_file() else path.name
+
+
 def group_name(run_dir: Path) -> str:
-    return re.sub(r"_s\d+$", "", run_dir.name)
+    return re.sub(r"_s\d+$", "", run_name(run_dir))
 
 
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100) -> tuple[np.ndarray, ...]:

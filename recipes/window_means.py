@@ -14,7 +14,7 @@ import argparse
 import math
 from pathlib import Path
 
-from plot_curves import read_rows
+from plot_curves import read_rows, run_name
 
 
 def window_means(rows: list[dict], metric: str, window: float) -> dict[int, float]:
@@ -47,10 +47,6 @@ def markdown_table(runs: list[tuple[str, dict[int, float]]], window: float, scal
         cells = [f"{means[k] * scale:.{digits}f}" if k in means else "–" for k in windows]
         lines.append("| " + " | ".join([name] + cells) + " |")
     return "\n".join(lines)
-
-
-def run_name(path: Path) -> str:
-    return path.parent.name if path.is_file() else path.name
 
 
 def main(argv: list[str] | None = None) -> str:

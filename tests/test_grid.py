@@ -374,6 +374,10 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     assert table in capsys.readouterr().out
     frames, values = plot_curves.read_curve(tmp_path / "b", "train/success_rate")  # the curves read .gz too
     assert frames.tolist() == [0, 150, 199, 250, 390, 420] and values[-1] == 1.0
+    (tmp_path / "edail_maze2d_0.01_s2").mkdir()
+    (tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl").write_text(text)
+    assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2") == "edail_maze2d_0.01"
+    assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl") == "edail_maze2d_0.01"
 
 
 def test_window_means_docstring_example_runs():
