@@ -129,6 +129,7 @@ def test_ppo_update_metrics_and_params_change(pendulum_batch):
     after = list(actor.parameters()) + list(critic.parameters())
     assert all(not torch.equal(b, a) for b, a in zip(before, after))
     assert m["lr"] == pytest.approx(1e-3)
+    assert math.isnan(m["advantage_at_termination"])  # Pendulum never terminates, it is only truncated
     assert "advantage" not in batch.keys()  # the caller's batch is not modified
 
 
@@ -196,6 +197,27 @@ def test_time_limit_bootstrap_or_terminal(bootstrap):
                                  "terminated": flags(False, False)}}, batch_size=[1, 2])
     targets = ppo.compute_advantage(batch)["value_target"].flatten().tolist()
     assert targets == ([1.75, 1.5] if bootstrap else [1.5, 1.0])
+
+
+def test_advantage_at_termination_hand_computed():
+    """Two envs, 3 steps, critic V = 1, gamma 0.5, lambda 1, no normalisation. Env 0 terminates at t = 2 with
+    reward 3: its advantage there is 3 - 1 = 2. Env 1 terminates at t = 0 with reward 0: -1. Mean 0.5."""
+    from torchrl.modules import ValueOperator
+    head = nn.Linear(1, 1)
+    nn.init.zeros_(head.weight)
+    nn.init.ones_(head.bias)
+    actor, _ = make_actor_critic(1, 1)
+    ppo = PPOUpdater(actor, ValueOperator(head, in_keys=["observation"]), gamma=0.5, lmbda=1.0,
+                     normalize_advantage=False)
+    term = torch.tensor([[False, False, True], [True, False, False]]).unsqueeze(-1)
+    batch = TensorDict({"observation": torch.zeros(2, 3, 1),
+                        "next": {"observation": torch.zeros(2, 3, 1),
+                                 "reward": torch.tensor([[1.0, 1.0, 3.0], [0.0, 1.0, 1.0]]).unsqueeze(-1),
+                                 "done": term, "truncated": torch.zeros_like(term), "terminated": term}},
+                       batch_size=[2, 3])
+    assert PPOUpdater.advantage_at_termination(ppo.compute_advantage(batch)) == pytest.approx(0.5)
+    batch["next", "terminated"] = torch.zeros_like(term)
+    assert math.isnan(PPOUpdater.advantage_at_termination(batch))
 
 
 def test_running_return_scaler_matches_sb3_formula():

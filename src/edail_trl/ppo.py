@@ -202,6 +202,19 @@ class PPOUpdater:
             batch.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-5))
         return batch
 
+    @staticmethod
+    def advantage_at_termination(batch: TensorDictBase) -> float:
+        """Mean advantage, as the policy gradient sees it, of the transitions into a true terminal state.
+
+        In the tasks that end at the first success (FetchPush, HandRotate, Maze2D) these are the success
+        steps: a negative value means PPO is taught that reaching the goal was worse than the critic
+        expected, the survival bias of ``shared/notes/pitfalls.md`` §1. NaN when the batch has none.
+        """
+        terminated = batch.get(("next", "terminated"), None)
+        if terminated is None or not terminated.any():
+            return float("nan")
+        return float(batch.get("advantage")[terminated.expand_as(batch.get("advantage"))].mean())
+
     # ------------------------------------------------------------------ update
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One PPO iteration on ``batch`` (collector output, ``[*envs, T]``); returns detached metrics.
@@ -210,13 +223,15 @@ class PPOUpdater:
         ``entropy``, ``kl_approx``, ``clip_fraction``,
         ``value_clip_fraction`` (when value clipping is on), ``explained_variance``, ``grad_norm``;
         plus ``explained_variance_pre`` (critic before the update, whole batch), ``lr`` (used for this
-        update), ``value_target_mean`` and ``num_updates``.
+        update), ``value_target_mean``, ``advantage_at_termination`` (see that method; NaN when no
+        episode terminated) and ``num_updates``.
         """
         batch = batch.exclude("advantage", "value_target", "state_value", ("next", "state_value"))
         self.compute_advantage(batch)
         with torch.no_grad():
             v, tgt = batch.get("state_value"), batch.get("value_target")
             ev_pre = 1.0 - (tgt - v).var() / (tgt.var() + 1e-8)
+        adv_terminal = self.advantage_at_termination(batch)
         lr_used = self.lr
         flat = batch.select(*self._loss_keys, strict=False).reshape(-1)
         sums: dict[str, float] = {}
@@ -245,6 +260,7 @@ class PPOUpdater:
             explained_variance_pre=float(ev_pre),
             lr=lr_used,
             value_target_mean=float(tgt.mean()),
+            advantage_at_termination=adv_terminal,
             num_updates=float(self.num_updates),
         )
         return metrics
