@@ -172,7 +172,7 @@ def test_state_dict_roundtrip_resumes_exactly(pendulum_batch):
     ma = a.update(batch.clone())
     torch.manual_seed(2)
     mb = b.update(batch.clone())
-    assert ma == pytest.approx(mb)
+    assert ma == pytest.approx(mb, nan_ok=True)  # advantage_at_termination: NaN, Pendulum never terminates
     for pa, pb in zip(actor_a.parameters(), actor_b.parameters()):
         torch.testing.assert_close(pa, pb)
 
