@@ -213,7 +213,8 @@ class PPOUpdater:
         terminated = batch.get(("next", "terminated"), None)
         if terminated is None or not terminated.any():
             return float("nan")
-        return float(batch.get("advantage")[terminated.expand_as(batch.get("advantage"))].mean())
+        advantage = batch.get("advantage")
+        return float(advantage[terminated.expand_as(advantage)].mean())
 
     # ------------------------------------------------------------------ update
     def update(self, batch: TensorDictBase) -> dict[str, float]:
