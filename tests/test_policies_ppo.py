@@ -177,19 +177,23 @@ def test_state_dict_roundtrip_resumes_exactly(pendulum_batch):
         torch.testing.assert_close(pa, pb)
 
 
+def _constant_critic_ppo(**kwargs) -> PPOUpdater:
+    """A PPOUpdater whose critic says V = 1 everywhere; gamma 0.5, lambda 1, no advantage normalisation."""
+    from torchrl.modules import ValueOperator
+    head = nn.Linear(1, 1)
+    nn.init.zeros_(head.weight)
+    nn.init.ones_(head.bias)
+    actor, _ = make_actor_critic(1, 1)
+    return PPOUpdater(actor, ValueOperator(head, in_keys=["observation"]), gamma=0.5, lmbda=1.0,
+                      normalize_advantage=False, **kwargs)
+
+
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_time_limit_bootstrap_or_terminal(bootstrap):
     """One 2-step episode cut by the time limit, critic V = 1 everywhere, gamma 0.5, lambda 1, reward 1:
     bootstrapping gives value targets (1 + 0.5 * (1 + 0.5 * 1), 1 + 0.5 * 1); treating the time limit as a
     terminal gives (1 + 0.5 * 1, 1)."""
-    from torchrl.modules import ValueOperator
-    head = nn.Linear(1, 1)
-    nn.init.zeros_(head.weight)
-    nn.init.ones_(head.bias)
-    critic = ValueOperator(head, in_keys=["observation"])
-    actor, _ = make_actor_critic(1, 1)
-    ppo = PPOUpdater(actor, critic, gamma=0.5, lmbda=1.0, normalize_advantage=False,
-                     bootstrap_truncation=bootstrap)
+    ppo = _constant_critic_ppo(bootstrap_truncation=bootstrap)
     flags = lambda *v: torch.tensor(v).view(1, 2, 1)  # noqa: E731
     batch = TensorDict({"observation": torch.zeros(1, 2, 1),
                         "next": {"observation": torch.zeros(1, 2, 1), "reward": torch.ones(1, 2, 1),
@@ -202,13 +206,7 @@ def test_time_limit_bootstrap_or_terminal(bootstrap):
 def test_advantage_at_termination_hand_computed():
     """Two envs, 3 steps, critic V = 1, gamma 0.5, lambda 1, no normalisation. Env 0 terminates at t = 2 with
     reward 3: its advantage there is 3 - 1 = 2. Env 1 terminates at t = 0 with reward 0: -1. Mean 0.5."""
-    from torchrl.modules import ValueOperator
-    head = nn.Linear(1, 1)
-    nn.init.zeros_(head.weight)
-    nn.init.ones_(head.bias)
-    actor, _ = make_actor_critic(1, 1)
-    ppo = PPOUpdater(actor, ValueOperator(head, in_keys=["observation"]), gamma=0.5, lmbda=1.0,
-                     normalize_advantage=False)
+    ppo = _constant_critic_ppo()
     term = torch.tensor([[False, False, True], [True, False, False]]).unsqueeze(-1)
     batch = TensorDict({"observation": torch.zeros(2, 3, 1),
                         "next": {"observation": torch.zeros(2, 3, 1),
@@ -218,6 +216,34 @@ def test_advantage_at_termination_hand_computed():
     assert PPOUpdater.advantage_at_termination(ppo.compute_advantage(batch)) == pytest.approx(0.5)
     batch["next", "terminated"] = torch.zeros_like(term)
     assert math.isnan(PPOUpdater.advantage_at_termination(batch))
+
+
+@pytest.mark.parametrize("bootstrap_success", [False, True])
+def test_success_terminal_bootstrap(bootstrap_success):
+    """Three 1-step episodes, V = 1, gamma 0.5, reward 1: env 0 ends at a success, env 1 at a fall, env 2 at the
+    time limit. A success is worth 0 after it (target 1) unless ``bootstrap_success`` (1 + 0.5 * 1 = 1.5); the
+    fall stays a terminal (1) and the time limit is bootstrapped (1.5) either way."""
+    ppo = _constant_critic_ppo(bootstrap_success=bootstrap_success)
+    flags = lambda *v: torch.tensor(v).view(3, 1, 1)  # noqa: E731
+    batch = TensorDict({"observation": torch.zeros(3, 1, 1),
+                        "next": {"observation": torch.zeros(3, 1, 1), "reward": torch.ones(3, 1, 1),
+                                 "done": flags(True, True, True), "truncated": flags(False, False, True),
+                                 "terminated": flags(True, True, False), "success": flags(True, False, False)}},
+                       batch_size=[3, 1])
+    targets = ppo.compute_advantage(batch)["value_target"].flatten().tolist()
+    assert targets == ([1.5, 1.0, 1.5] if bootstrap_success else [1.0, 1.0, 1.5])
+    # advantage_at_termination still averages over both terminals: (0.5 + 0) / 2, or (0 + 0) / 2
+    assert PPOUpdater.advantage_at_termination(batch) == pytest.approx(0.25 if bootstrap_success else 0.0)
+
+
+def test_success_bootstrap_needs_success_key():
+    ppo = _constant_critic_ppo(bootstrap_success=True)
+    batch = TensorDict({"observation": torch.zeros(1, 1, 1),
+                        "next": {"observation": torch.zeros(1, 1, 1), "reward": torch.ones(1, 1, 1),
+                                 "done": torch.ones(1, 1, 1, dtype=torch.bool),
+                                 "terminated": torch.ones(1, 1, 1, dtype=torch.bool)}}, batch_size=[1, 1])
+    with pytest.raises(KeyError, match=r"bootstrap_success=True\) needs \('next', 'success'\)"):
+        ppo.compute_advantage(batch)
 
 
 def test_running_return_scaler_matches_sb3_formula():

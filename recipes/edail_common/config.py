@@ -82,6 +82,9 @@ class Config:
     max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
     bootstrap_truncation: bool = _f(True, "GAE bootstraps at the time limit (False: the time limit counts as a "
                                           "terminal, as the reference does for Fetch, Hand and Maze)")
+    bootstrap_success: bool = _f(False, "GAE bootstraps from the critic's value at a success that ends the episode "
+                                        "(an absorbing state instead of a terminal worth 0; against survival bias, "
+                                        "docs/concepts.md)")
     log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
     # --- BC (method bc: supervised on the demonstrations; the env only evaluates) -----------------------
     bc_steps: int = _f(5000, "Adam steps on the demonstrations")

@@ -162,7 +162,7 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
                      lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
-                     bootstrap_truncation=cfg.bootstrap_truncation)
+                     bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo)
 
 

@@ -63,6 +63,9 @@ from torchrl.objectives.value import GAE
 
 __all__ = ["PPOUpdater", "RunningReturnScaler"]
 
+# written under "next" by ``bootstrap_success=True``: terminals that stop GAE's bootstrap (not the successes)
+_UNSUCCESSFUL_TERMINAL = "terminated_unsuccessful"
+
 _METRIC_KEYS = (
     "loss_objective",
     "loss_critic",
@@ -104,6 +107,13 @@ class PPOUpdater:
             so count as true terminals (``shared/notes/reference-implementation.md`` §5). With a mostly
             positive per-step reward and episodes that end at success, bootstrapping at the time limit
             makes success cost the whole continuation value (survival bias), not just the steps left.
+        bootstrap_success: ``False`` (default, the paper and the reference): a success that ends the
+            episode is a true terminal, worth 0 after it. ``True``: GAE bootstraps from the critic's value
+            of the success state, as if the episode went on into an absorbing state worth what the critic
+            estimates there (a cheap stand-in for DAC's learned absorbing state, Kostrikov et al. 2019).
+            With a per-step reward that is positive on expert-like steps (EDAIL's ``b > 0``), ending at
+            the goal then no longer forfeits the continuation, so reaching it is not penalised. Reads
+            ``("next", "success")``; terminals without success (a fall) still stop the bootstrap.
     """
 
     def __init__(
@@ -127,6 +137,7 @@ class PPOUpdater:
         normalize_advantage: bool = True,
         reward_key: NestedKey = "reward",
         bootstrap_truncation: bool = True,
+        bootstrap_success: bool = False,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.epochs, self.num_minibatches = int(epochs), int(num_minibatches)
@@ -152,8 +163,13 @@ class PPOUpdater:
         if reward_key != "reward":
             self.loss.set_keys(reward=reward_key)
             self.gae.set_keys(reward=reward_key)
-        if not bootstrap_truncation:  # GAE reads ("next", "done") where it would read ("next", "terminated")
-            self.gae.set_keys(terminated=self.gae.tensor_keys.done)
+        # the entry under "next" that stops GAE's bootstrap: ("next", "terminated") by default
+        self._terminal_key = "terminated" if bootstrap_truncation else "done"
+        self.bootstrap_success = bool(bootstrap_success)
+        if self.bootstrap_success:
+            self.gae.set_keys(terminated=_UNSUCCESSFUL_TERMINAL)
+        elif not bootstrap_truncation:
+            self.gae.set_keys(terminated=self._terminal_key)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr, eps=adam_eps, foreach=True)
         if total_updates is None:
             factor = lambda k: 1.0  # noqa: E731
@@ -196,6 +212,12 @@ class PPOUpdater:
     @torch.no_grad()
     def compute_advantage(self, batch: TensorDictBase) -> TensorDictBase:
         """GAE on the full rollout (in place) + per-rollout advantage normalisation."""
+        if self.bootstrap_success:
+            nxt = batch.get("next")
+            if "success" not in nxt.keys():
+                raise KeyError("PPOUpdater(bootstrap_success=True) needs ('next', 'success') in the batch")
+            terminal = nxt.get(self._terminal_key) & ~nxt.get("success").bool()
+            nxt.set(_UNSUCCESSFUL_TERMINAL, terminal)
         self.gae(batch)
         if self.normalize_advantage:
             adv = batch.get("advantage")
