@@ -190,3 +190,26 @@ def test_hand_and_ant_recipes_smoke_on_stand_in_demos(tmp_path: Path, recipe: st
                                      "--progress", "false", "--demos", str(path), "--init-noise", "0.01"])
     result = train(cfg)
     assert set(result) >= {"eval/success_rate", "eval/return"}
+
+
+def test_train_end_on_success_false_runs_training_episodes_to_the_time_limit() -> None:
+    """``--train-end-on-success false`` reaches the training envs of tasks that end at success, and only those:
+    the phased expert's FetchPush episode then succeeds, stays successful and ends at the 60-step limit."""
+    from edail_common.config import Config
+    from edail_common.loop import train_env_options
+    from edail_trl.envs import make_env
+    from edail_trl.experts import as_policy, make_expert
+
+    assert train_env_options(Config()) == {}
+    assert train_env_options(Config(task="hopper", train_end_on_success=False)) == {}
+    options = train_env_options(Config(train_end_on_success=False))
+    assert options == {"end_on_success": False}
+    env = make_env("fetchpush", num_envs=1, seed=0, **options)
+    try:
+        td = env.rollout(60, as_policy(make_expert("fetchpush")), break_when_any_done=False)
+    finally:
+        env.close()
+    success = td["next", "success"].flatten()
+    first = int(success.nonzero()[0])
+    assert success[first:].all() and not td["next", "terminated"].any()
+    assert td["next", "done"].flatten().nonzero().flatten().tolist() == [59]

@@ -49,6 +49,9 @@ class Config:
                                        "VecNormalize)")
     obs_clip: float = _f(0.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
                               "batches (0: no clip; reference: 10)")
+    train_end_on_success: bool = _f(True, "training episodes end at the first success, as the task does (False: "
+                                          "they run on to the time limit, success stays sticky; evaluation keeps "
+                                          "the task's protocol; no effect on tasks that never end at success)")
     # --- discriminator (DRAIL diffusion classifier) -----------------------------------------------------
     disc_hidden: int = _f(1024, "width of the denoiser MLP (Table I 'D Hidden Dim')")
     disc_depth: int = _f(3, "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see docs/concepts.md)")

@@ -28,7 +28,7 @@ from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import normalize_observation
-from edail_trl.envs import make_env
+from edail_trl.envs import make_env, task_spec
 from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
@@ -191,7 +191,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
                    stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 0.9999,
-                   obs_clip: float = 0.0) -> TransformedEnv:
+                   obs_clip: float = 0.0, env_options: dict[str, Any] | None = None) -> TransformedEnv:
     """A training (or evaluation) env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for
     all envs, decay ``obs_norm_decay``; 1.0 is count-based), then a ``ClipTransform`` to ``±obs_clip`` when
     ``obs_clip > 0`` (the reference's VecNormalize: count-based, clip 10). :func:`env_vecnorm` finds the
@@ -199,13 +199,23 @@ def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
     build their env with this module-level function, so every worker updates the same statistics).
+    ``env_options``: task options for ``make_env`` (see :func:`train_env_options`).
     """
     vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
                             lock=lock)
-    env = TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise), vecnorm)
+    env = TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise, **(env_options or {})),
+                         vecnorm)
     if obs_clip:
         env.append_transform(ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip))
     return env
+
+
+def train_env_options(cfg: Config) -> dict[str, Any]:
+    """Task options of the *training* envs only: ``end_on_success=False`` when ``cfg.train_end_on_success`` is
+    off and the task ends at success (the evaluation envs always keep the task's protocol)."""
+    if not cfg.train_end_on_success and task_spec(cfg.task).end_on_success:
+        return {"end_on_success": False}
+    return {}
 
 
 def env_vecnorm(env: TransformedEnv) -> StableVecNorm:
@@ -262,7 +272,7 @@ def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: 
     per_worker = cfg.num_envs // workers if cfg.collector == "multisync" else cfg.num_envs
     env_kwargs = [dict(task=cfg.task, num_envs=per_worker, seed=cfg.seed + i * per_worker,
                        init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock, obs_norm_decay=cfg.obs_norm_decay,
-                       obs_clip=cfg.obs_clip) for i in range(workers)]
+                       obs_clip=cfg.obs_clip, env_options=train_env_options(cfg)) for i in range(workers)]
     # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
     # function itself is cloudpickled, which would copy tensors bound into it.
     common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
@@ -305,7 +315,8 @@ def train(cfg: Config) -> dict[str, float]:
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
     norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm)
+    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
+                               env_options=train_env_options(cfg))
     vecnorm = env_vecnorm(train_env)  # one set of stats for all envs
     eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
     eval_vecnorm = env_vecnorm(eval_env)
