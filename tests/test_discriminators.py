@@ -7,8 +7,8 @@ from torchrl.envs import VecNormV2
 
 import edail_trl.discriminators as discriminators
 from edail_trl.discriminators import (
-    DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator, diffail_logit, drail_logit,
-    normalize_observation,
+    DiffAILDiscriminator, DiffusionDiscriminator, DrawAveragedLogit, MLPLogitDiscriminator, diffail_logit,
+    drail_logit, normalize_observation,
 )
 from edail_trl.objectives import DiscriminatorLoss
 
@@ -199,3 +199,43 @@ def test_common_noise_cancels_the_shared_draw_noise() -> None:
     independent = DiffusionDiscriminator(3, 2, hidden=16, depth=1, common_noise=False)
     independent.load_state_dict(shared.state_dict())
     assert independent(td.clone())["disc_logit"].abs().mean() > 0.01
+
+
+class _CountingDisc(torch.nn.Module):
+    """A 'stochastic' discriminator whose k-th call writes the logit k (1, 2, 3, ...) for every pair."""
+
+    in_keys, out_keys = ["observation", "action"], ["score"]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def forward(self, td):
+        self.calls += 1
+        return td.set("score", torch.full((*td.batch_size, 1), float(self.calls)))
+
+
+def test_draw_averaged_logit_is_the_mean_of_the_calls() -> None:
+    counting = _CountingDisc()
+    td = pairs(5).set("reward", torch.zeros(5, 1))
+    out = DrawAveragedLogit(counting, 4)(td)
+    assert out is td and counting.calls == 4
+    assert torch.equal(td["score"], torch.full((5, 1), 2.5))  # (1 + 2 + 3 + 4) / 4, written to the module's key
+    assert torch.equal(td["reward"], torch.zeros(5, 1))  # other entries untouched
+    assert DrawAveragedLogit(counting, 4).in_keys == ["observation", "action"]
+
+
+def test_draw_averaged_logit_shrinks_the_draw_noise() -> None:
+    torch.manual_seed(0)
+    disc = DiffusionDiscriminator(3, 2, hidden=16, depth=1, common_noise=False)
+    td = pairs(1).expand(4000).clone()  # one pair, scored 4000 times
+    one = disc(td.clone())["disc_logit"]
+    eight = DrawAveragedLogit(disc, 8)(td.clone())["disc_logit"]
+    ratio = (one.var() / eight.var()).item()
+    assert 6.0 < ratio < 10.5  # variance / 8, within sampling error of 4000 scores
+    assert abs(one.mean() - eight.mean()) < 4 * one.std() / 4000 ** 0.5
+
+
+def test_draw_averaged_logit_error() -> None:
+    with pytest.raises(ValueError, match="num_draws must be >= 1, got 0"):
+        DrawAveragedLogit(DiffusionDiscriminator(3, 2, hidden=8, depth=1), 0)

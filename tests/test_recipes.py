@@ -97,6 +97,8 @@ def test_config_errors_name_the_field() -> None:
         parse_args(Config(), ["--preset", "fast"])
     with pytest.raises(ValueError, match="num_envs must be positive"):
         Config(num_envs=0)
+    with pytest.raises(ValueError, match="reward_draws must be positive, got 0"):
+        Config(reward_draws=0)
     with pytest.raises(ValueError, match="obs_norm_decay must be in \\(0, 1\\]"):
         Config(obs_norm_decay=0.0)
     with pytest.raises(ValueError, match="obs_clip must be finite and >= 0"):
@@ -154,6 +156,22 @@ def test_exploratory_extent_hand_computed() -> None:
     assert exploratory_extent(batch, expert, vn, clip=1.0)["disc/expert_obs_absmax"] == pytest.approx(0.5, abs=1e-3)
     batch["exploratory"] = torch.zeros_like(batch["exploratory"])
     assert math.isnan(exploratory_extent(batch, expert, vn)["disc/exploratory_obs_absmax"])
+
+
+def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
+    """``reward_draws = K > 1`` scores rollouts (reward, split) with the mean of K calls of the trained D; K = 1
+    uses D itself; a smoke run with K = 3 trains end to end."""
+    from edail_common.loop import build_components
+    from edail_trl.discriminators import DrawAveragedLogit
+    from torchrl.data import Bounded
+
+    spec = Bounded(-1.0, 1.0, shape=(3,))
+    one = build_components(smoke(tmp_path), 16, 3, spec)
+    assert one.scorer is one.disc
+    three = build_components(smoke(tmp_path, reward_draws=3), 16, 3, spec)
+    assert isinstance(three.scorer, DrawAveragedLogit) and three.scorer.module is three.disc
+    assert three.scorer.num_draws == 3
+    assert "eval/success_rate" in train(smoke(tmp_path, reward_draws=3))
 
 
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",

@@ -62,6 +62,8 @@ class Config:
     disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
     disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
     disc_common_noise: bool = _f(True, "both class branches on the same (t, eps) draws (reference: False)")
+    reward_draws: int = _f(1, "(t, eps) draws averaged per pair when D scores the rollout for the reward and the "
+                              "exploratory split (the loss keeps one; reference: 1)")
     disc_min_steps: int = _f(4, "at least this many disc steps per iteration, via extra passes over a small "
                                 "expert set (reference: 1 at 1 % Push)")
     # --- EDAIL -------------------------------------------------------------------------------------------
@@ -123,9 +125,9 @@ class Config:
         if not 0.0 <= self.tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
-                     "disc_batch_size", "disc_epochs", "disc_num_samples", "disc_min_steps", "explore_capacity",
-                     "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads", "bc_steps",
-                     "bc_batch_size"):
+                     "disc_batch_size", "disc_epochs", "disc_num_samples", "reward_draws", "disc_min_steps",
+                     "explore_capacity", "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads",
+                     "bc_steps", "bc_batch_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.frames_per_batch % self.num_envs:

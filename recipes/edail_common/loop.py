@@ -27,7 +27,7 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
-from edail_trl.discriminators import normalize_observation
+from edail_trl.discriminators import DrawAveragedLogit, normalize_observation
 from edail_trl.envs import make_env, task_spec
 from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
@@ -141,6 +141,7 @@ class Components:
     split: ExploratorySplit
     reward: AsymmetricReward
     ppo: PPOUpdater
+    scorer: Any  # scores rollouts for the reward and the split: disc, or DrawAveragedLogit(disc, reward_draws)
 
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
@@ -163,7 +164,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
                      lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
                      bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
-    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo)
+    scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
+    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
 
 
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
@@ -176,9 +178,9 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     metrics = update_discriminator(cfg, comps.disc_loss, comps.disc_optim, expert,
                                    batch.reshape(-1).select(OBS, ACT), comps.split, vecnorm)
     t2 = time.perf_counter()
-    # 4. D once per pair -> split and reward
+    # 4. D once per pair (mean of reward_draws draws) -> split and reward
     with torch.no_grad():
-        comps.disc(batch)
+        comps.scorer(batch)
         if cfg.exploratory:
             comps.split(batch)
         comps.reward(batch)

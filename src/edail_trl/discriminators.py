@@ -34,7 +34,7 @@ from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_b
 from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser
 
 __all__ = [
-    "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator",
+    "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator", "DrawAveragedLogit",
     "drail_logit", "diffail_logit", "normalize_observation",
 ]
 
@@ -276,6 +276,44 @@ class MLPLogitDiscriminator(_PairDiscriminator):
 
     def logit(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+
+class DrawAveragedLogit(TensorDictModuleBase):
+    """Scores pairs with the mean logit of ``num_draws`` calls of a stochastic discriminator.
+
+    A diffusion discriminator's logit is a one-draw Monte-Carlo estimate (one ``(t, eps)`` per pair). On a
+    FetchPush rollout, 70 % of its variance across pairs was draw noise (docs/results.md); averaging ``K``
+    calls divides that part by ``K`` while the training loss keeps the reference's single draw. Use it where D
+    *scores* a rollout (rewards, exploratory selection), not inside the loss. Same keys as ``module``.
+
+    Args:
+        module: a discriminator writing ``out_keys[0]`` (e.g. :class:`DiffusionDiscriminator`).
+        num_draws: calls averaged (``>= 1``; 1 is ``module`` itself).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> disc = DiffusionDiscriminator(3, 2, hidden=16, depth=1)
+        >>> td = TensorDict(observation=torch.randn(8, 3), action=torch.randn(8, 2), batch_size=[8])
+        >>> _ = torch.manual_seed(0); a = DrawAveragedLogit(disc, 4)(td.clone())["disc_logit"]
+        >>> _ = torch.manual_seed(0); draws = [disc(td.clone())["disc_logit"] for _ in range(4)]
+        >>> torch.allclose(a, torch.stack(draws).mean(0))
+        True
+    """
+
+    def __init__(self, module: TensorDictModuleBase, num_draws: int) -> None:
+        super().__init__()
+        if num_draws < 1:
+            raise ValueError(f"DrawAveragedLogit: num_draws must be >= 1, got {num_draws}")
+        self.module, self.num_draws = module, num_draws
+        self.in_keys, self.out_keys = list(module.in_keys), list(module.out_keys)
+
+    @dispatch(auto_batch_size=False)
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.out_keys[0]
+        inputs = tensordict.select(*self.in_keys)
+        total = sum(self.module(inputs.copy()).get(key) for _ in range(self.num_draws))
+        tensordict.set(key, total / self.num_draws)
+        return tensordict
 
 
 def normalize_observation(
