@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -172,6 +173,29 @@ def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
     assert isinstance(three.scorer, DrawAveragedLogit) and three.scorer.module is three.disc
     assert three.scorer.num_draws == 3
     assert "eval/success_rate" in train(smoke(tmp_path, reward_draws=3))
+
+
+def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> None:
+    """In ``imitation_update`` the exploratory split scores with ``comps.disc`` (one draw, the reference's
+    selection) and the reward with ``comps.scorer``: here disc says logit +10 (every pair >= tau) and the scorer
+    -10, so every pair is exploratory and the raw reward is -10 + b."""
+    import torch
+    from edail_common.loop import build_components, env_vecnorm, imitation_update, make_train_env
+
+    cfg = smoke(tmp_path, reward_draws=4, reward_norm=False)
+    env = make_train_env(cfg.task, 2, 0)
+    try:
+        comps = build_components(cfg, 16, 3, env.action_spec)
+        with torch.no_grad():
+            batch = env.rollout(16, comps.actor, break_when_any_done=False)
+        expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
+        constant = lambda value: lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), value))  # noqa: E731
+        comps.disc, comps.scorer = constant(10.0), constant(-10.0)  # the loss keeps the real discriminator
+        imitation_update(cfg, comps, batch, expert, env_vecnorm(env))
+    finally:
+        env.close()
+    assert batch["exploratory"].all()
+    assert torch.allclose(batch["next", "reward"], torch.full_like(batch["next", "reward"], -10.0 + cfg.bias))
 
 
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",

@@ -62,8 +62,8 @@ class Config:
     disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
     disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
     disc_common_noise: bool = _f(True, "both class branches on the same (t, eps) draws (reference: False)")
-    reward_draws: int = _f(1, "(t, eps) draws averaged per pair when D scores the rollout for the reward and the "
-                              "exploratory split (the loss keeps one; reference: 1)")
+    reward_draws: int = _f(1, "(t, eps) draws averaged per pair for the reward (the exploratory split and the "
+                              "loss keep one draw; reference: 1)")
     disc_min_steps: int = _f(4, "at least this many disc steps per iteration, via extra passes over a small "
                                 "expert set (reference: 1 at 1 % Push)")
     # --- EDAIL -------------------------------------------------------------------------------------------

@@ -141,7 +141,7 @@ class Components:
     split: ExploratorySplit
     reward: AsymmetricReward
     ppo: PPOUpdater
-    scorer: Any  # scores rollouts for the reward and the split: disc, or DrawAveragedLogit(disc, reward_draws)
+    scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
 
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
@@ -178,11 +178,13 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     metrics = update_discriminator(cfg, comps.disc_loss, comps.disc_optim, expert,
                                    batch.reshape(-1).select(OBS, ACT), comps.split, vecnorm)
     t2 = time.perf_counter()
-    # 4. D once per pair (mean of reward_draws draws) -> split and reward
+    # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
     with torch.no_grad():
-        comps.scorer(batch)
+        comps.disc(batch)
         if cfg.exploratory:
             comps.split(batch)
+        if comps.scorer is not comps.disc:
+            comps.scorer(batch)
         comps.reward(batch)
     t3 = time.perf_counter()
     # 5. PPO

@@ -281,10 +281,10 @@ class MLPLogitDiscriminator(_PairDiscriminator):
 class DrawAveragedLogit(TensorDictModuleBase):
     """Scores pairs with the mean logit of ``num_draws`` calls of a stochastic discriminator.
 
-    A diffusion discriminator's logit is a one-draw Monte-Carlo estimate (one ``(t, eps)`` per pair). On a
-    FetchPush rollout, 70 % of its variance across pairs was draw noise (docs/results.md); averaging ``K``
-    calls divides that part by ``K`` while the training loss keeps the reference's single draw. Use it where D
-    *scores* a rollout (rewards, exploratory selection), not inside the loss. Same keys as ``module``.
+    A diffusion discriminator's logit is a one-draw Monte-Carlo estimate (one ``(t, eps)`` per pair). On
+    FetchPush rollouts, 55-73 % of its variance across pairs was draw noise (docs/results.md); averaging ``K``
+    calls divides that part by ``K``. Use it where D *scores* pairs (the recipes: for the reward), not inside
+    the loss, which keeps the reference's single draw. Same keys as ``module``.
 
     Args:
         module: a discriminator writing ``out_keys[0]`` (e.g. :class:`DiffusionDiscriminator`).
