@@ -48,6 +48,16 @@ def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
     return vecnorm.loc["observation"], vecnorm.scale["observation"]
 
 
+def buffer_pairs(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """(observation, action) of the checkpoint's exploratory buffer, as stored (observations normalised with the
+    statistics in force when each pair was selected); empty ``[0, ...]`` tensors when nothing was selected."""
+    storage = ckpt["split"]["_extra_state"]["buffer"]["_storage"]
+    if not storage["initialized"]:
+        return torch.empty(0), torch.empty(0)
+    n = storage["_len"]
+    return storage["_storage"]["observation"][:n], storage["_storage"]["action"][:n]
+
+
 @torch.no_grad()
 def mean_d(disc, obs: torch.Tensor, act: torch.Tensor, draws: int) -> float:
     """Mean over pairs of sigmoid(logit averaged over ``draws`` calls)."""
@@ -73,12 +83,11 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"probe_exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
                          f"got task {cfg.task!r}")
     loc, std = normaliser(ckpt)
-    storage = ckpt["split"]["_extra_state"]["buffer"]["_storage"]
-    n = storage["_len"] if storage["initialized"] else 0
+    obs, act = buffer_pairs(ckpt)
+    n = obs.shape[0]
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
     if n:
-        obs = storage["_storage"]["observation"][:n] * std + loc
-        act = storage["_storage"]["action"][:n]
+        obs = obs * std + loc
     else:  # nothing selected yet (e.g. a smoke run)
         obs, act = expert["observation"][:0], expert["action"][:0]
     off = obs[:, BLOCK_Z] < TABLE_Z

@@ -30,7 +30,7 @@ from edail_common.config import Config  # noqa: E402
 from edail_common.loop import env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normaliser  # noqa: E402
+from probe_exploratory import buffer_pairs, normaliser  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
@@ -50,7 +50,8 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
 
 @torch.no_grad()
 def agent_pairs(ckpt: dict, cfg: Config, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pairs of ``steps`` steps in ``envs`` envs (episodes restart as they end), with the checkpoint's policy and frozen normaliser."""
+    """Pairs of ``steps`` steps in ``envs`` envs (episodes restart as they end), with the checkpoint's policy
+    and frozen normaliser."""
     env = make_train_env(cfg.task, envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
                          obs_clip=cfg.obs_clip)
     try:
@@ -87,10 +88,9 @@ def main(argv: list[str] | None = None) -> None:
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
     sets = {"expert": ((expert["observation"] - loc) / scale, expert["action"]),
             "agent": agent_pairs(ckpt, cfg, args.envs, args.steps, args.seed + 123)}
-    storage = ckpt["split"]["_extra_state"]["buffer"]["_storage"]
-    if storage["initialized"] and storage["_len"]:
-        n = storage["_len"]
-        sets["buffer"] = (storage["_storage"]["observation"][:n], storage["_storage"]["action"][:n])
+    buffer = buffer_pairs(ckpt)
+    if buffer[0].shape[0]:
+        sets["buffer"] = buffer
     obs_dim, act_dim = (v.shape[-1] for v in sets["expert"])
     disc = build_discriminator(METHODS[cfg.method], cfg, obs_dim, act_dim)
     disc.load_state_dict(ckpt["disc"])

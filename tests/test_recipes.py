@@ -160,8 +160,8 @@ def test_exploratory_extent_hand_computed() -> None:
 
 
 def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
-    """``reward_draws = K > 1`` scores rollouts (reward, split) with the mean of K calls of the trained D; K = 1
-    uses D itself; a smoke run with K = 3 trains end to end."""
+    """``reward_draws = K > 1`` builds the reward's scorer, the mean of K calls of the trained D; K = 1 uses D
+    itself; a smoke run with K = 3 trains end to end."""
     from edail_common.loop import build_components
     from edail_trl.discriminators import DrawAveragedLogit
     from torchrl.data import Bounded
