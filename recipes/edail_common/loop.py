@@ -148,6 +148,15 @@ class Components:
                 "disc_optim": self.disc_optim, "split": self.split, "reward": self.reward}
 
 
+def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
+    """The PPO updater of ``cfg`` (stock GAE + ClipPPOLoss, lr decayed linearly to 0 over the run)."""
+    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
+    return PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
+                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
+                      lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
+                      bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
+
+
 def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
     """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
     method = METHODS[cfg.method]
@@ -159,11 +168,7 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
     reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
                               gamma=cfg.gamma)
-    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
-    ppo = PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
-                     clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
-                     lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
-                     bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
+    ppo = build_ppo(cfg, actor, critic)
     scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
 

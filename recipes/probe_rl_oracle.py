@@ -1,0 +1,123 @@
+"""What the recipe's PPO learns on a task when the reward is the task's own: the RL side of an IL result.
+
+    python recipes/probe_rl_oracle.py --task fetchpush --reward success --total-frames 1e6 \
+        --output-dir runs/oracle --run-name ppo_success_fetchpush_s0
+
+An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
+``PPOUpdater`` (the task recipe's Table I values and every recipe flag: ``--seed``, ``--ppo-lr``,
+``--bootstrap-success``, ...) on the same training envs, normaliser and collector, but with no discriminator:
+``("next", "reward")`` is
+
+* ``success``: 1 on the step that reaches the goal, else 0 (a sparse oracle of the tasks that end at success);
+* ``dense``: the env's own reward (FetchPush: −‖object − goal‖, DRAIL's default);
+
+divided by the std of its discounted return when the recipe normalises its IL reward (``--reward-norm``).
+It writes ``<output-dir>/<run-name>/metrics.jsonl`` with the recipe's ``train/``, ``eval/``, ``ppo/`` and
+``time/fps`` keys, so ``window_means.py`` and ``plot_curves.py`` read it like any run. No checkpoints.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config, parse_args  # noqa: E402
+from edail_common.evaluation import evaluate  # noqa: E402
+from edail_common.loop import (OBS, build_ppo, close_collector, env_vecnorm, episode_stats,  # noqa: E402
+                               make_collector, make_train_env, reseed_collector, train_env_options)
+from edail_common.run_io import MetricsRecord, log_metrics  # noqa: E402
+
+from edail_trl.policies import make_actor_critic  # noqa: E402
+from edail_trl.ppo import RunningReturnScaler  # noqa: E402
+
+REWARDS = ("success", "dense")
+
+
+def oracle_reward(batch, kind: str) -> torch.Tensor:
+    """The oracle's per-step reward ``[*batch, 1]``: the success flag (``"success"``) or the env reward."""
+    if kind == "success":
+        return batch["next", "success"].float()
+    if kind == "dense":
+        return batch["next", "reward"].clone()
+    raise ValueError(f"unknown oracle reward {kind!r}; valid: {', '.join(REWARDS)}")
+
+
+def recipe_config(task: str) -> Config:
+    """The ``CONFIG`` of ``recipes/edail_<task>.py``: the task's Table I values."""
+    return importlib.import_module(f"edail_{task}").CONFIG
+
+
+def run(cfg: Config, kind: str) -> dict[str, float]:
+    run_dir = Path(cfg.output_dir) / cfg.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps({**dataclasses.asdict(cfg), "oracle_reward": kind}, indent=1))
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
+    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
+                               env_options=train_env_options(cfg))
+    vecnorm = env_vecnorm(train_env)
+    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
+    eval_vecnorm = env_vecnorm(eval_env)
+    actor, critic = make_actor_critic(train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1],
+                                      hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                      action_spec=train_env.action_spec)
+    ppo = build_ppo(cfg, actor, critic)
+    scaler = RunningReturnScaler(gamma=cfg.gamma, clip=None) if cfg.reward_norm else None
+    collector = make_collector(cfg, train_env, actor, vecnorm)
+    reseed_collector(cfg, collector, cfg.seed, running=False)
+    record = MetricsRecord(run_dir / "metrics.jsonl")
+    frames, next_eval, last = 0, cfg.eval_interval, {}
+    tick = time.perf_counter()
+    try:
+        for batch in collector:
+            t0 = time.perf_counter()
+            frames += batch.numel()
+            reward = oracle_reward(batch, kind)
+            if scaler is not None:
+                reward = scaler(reward, batch["next", "done"])
+            batch["next", "reward"] = reward
+            metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
+            now = time.perf_counter()
+            metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t0,
+                                                     "time/fps": batch.numel() / (now - tick)})
+            tick = now
+            if cfg.eval_interval and frames >= next_eval or frames >= cfg.total_frames:
+                eval_vecnorm.load_state_dict(vecnorm.state_dict())
+                eval_vecnorm.freeze()
+                eval_env.set_seed(cfg.seed + 10_000 + frames)
+                last = {f"eval/{k}": v for k, v in evaluate(actor, eval_env,
+                                                            deterministic=cfg.eval_deterministic).items()}
+                metrics.update(last)
+                next_eval += cfg.eval_interval
+            log_metrics(None, record, metrics, frames)
+            if frames >= cfg.total_frames:
+                break
+    finally:
+        close_collector(collector)
+        eval_env.close()
+    return last
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                add_help=False)
+    p.add_argument("--task", default="fetchpush")
+    p.add_argument("--reward", choices=REWARDS, default="success")
+    args, rest = p.parse_known_args(argv)
+    cfg = parse_args(recipe_config(args.task), rest)
+    if cfg.run_name is None:
+        cfg = dataclasses.replace(cfg, run_name=f"ppo_{args.reward}_{cfg.task}_s{cfg.seed}")
+    return run(cfg, args.reward)
+
+
+if __name__ == "__main__":
+    print(main())

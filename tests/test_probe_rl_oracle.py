@@ -1,0 +1,41 @@
+"""The RL-oracle probe: PPO of the recipes on the task's own reward (recipes/probe_rl_oracle.py)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from probe_rl_oracle import main, oracle_reward  # noqa: E402
+
+
+def test_oracle_reward_is_the_success_flag_or_the_env_reward() -> None:
+    batch = TensorDict({"next": {"success": torch.tensor([[False], [True], [False]]),
+                                 "reward": torch.tensor([[-0.3], [-0.01], [-0.2]])}}, batch_size=[3])
+    assert oracle_reward(batch, "success").tolist() == [[0.0], [1.0], [0.0]]
+    dense = oracle_reward(batch, "dense")
+    assert dense.tolist() == batch["next", "reward"].tolist()
+    dense += 1.0  # a copy: the env reward in the batch is left as it was
+    assert batch["next", "reward"][0].item() == pytest.approx(-0.3)
+    with pytest.raises(ValueError, match="unknown oracle reward 'shaped'; valid: success, dense"):
+        oracle_reward(batch, "shaped")
+
+
+def test_probe_smoke_writes_recipe_metrics(tmp_path: Path) -> None:
+    last = main(["--task", "fetchpush", "--reward", "success", "--preset", "smoke", "--reward-norm", "false",
+                 "--output-dir", str(tmp_path), "--progress", "false"])
+    assert set(last) == {"eval/success_rate", "eval/return", "eval/episode_length"}
+    run = tmp_path / "ppo_success_fetchpush_s0"
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["frames"] for r in records] == [512, 1024]
+    for key in ("ppo/loss_objective", "train/success_rate", "time/fps", "reward/mean"):
+        assert key in records[0], key
+    # without normalisation the sparse reward's mean is the share of steps that reach the goal
+    assert all(0.0 <= r["reward/mean"] <= 1.0 for r in records)
+    assert json.loads((run / "config.json").read_text())["oracle_reward"] == "success"
