@@ -1,0 +1,77 @@
+"""Evaluate a run's checkpoint on more episodes than the run's own evaluations.
+
+    python recipes/evaluate.py runs/edail_fetchpush_0.01_s0/final.pt --episodes 200 [--deterministic]
+
+The run's policy acts in ``--episodes`` fresh evaluation envs of its task (the task's protocol, the run's
+``init_noise``), with the observation normaliser frozen at the checkpoint's statistics, exactly as the run's
+periodic evaluations do (``edail_common.evaluation.evaluate``: the first episode of each env, stochastic
+actions unless ``--deterministic``). It prints one JSON line: ``success_rate`` with its binomial standard
+error, ``return``, ``episode_length``, and the episodes and seed used. A run's own evaluations have 20
+episodes (a standard error of up to 11 points); 200 bring it to 3.5.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config  # noqa: E402
+from edail_common.evaluation import evaluate  # noqa: E402
+from edail_common.loop import OBS, env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+
+from edail_trl.policies import make_actor_critic  # noqa: E402
+
+
+def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic: bool = False,
+                        seed: int = 20_000) -> dict[str, float]:
+    """Success rate (± binomial standard error), return and length of ``episodes`` episodes of the
+    checkpoint's policy, envs seeded ``seed + k`` and actions drawn from ``torch.manual_seed(seed)``."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    ckpt = load_checkpoint(path)
+    if not {"actor", "vecnorm"} <= set(ckpt):  # a BC final.pt has the actor and the demonstrations' normaliser
+        raise ValueError(f"{path}: needs an adversarial run's checkpoint ('actor' and 'vecnorm'); "
+                         "a BC run evaluates itself at its end")
+    cfg = Config(**ckpt["config"])
+    env = make_train_env(cfg.task, episodes, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
+                         obs_clip=cfg.obs_clip)
+    try:
+        vecnorm = env_vecnorm(env)
+        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
+        vecnorm.freeze()
+        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
+                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                     action_spec=env.action_spec)
+        actor.load_state_dict(ckpt["actor"])
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            result = evaluate(actor, env, deterministic=deterministic)
+    finally:
+        env.close()
+    p = result["success_rate"]
+    return {**result, "success_se": math.sqrt(p * (1.0 - p) / episodes), "episodes": float(episodes),
+            "frames": float(ckpt["frames"]), "deterministic": float(deterministic), "seed": float(seed)}
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="a run's checkpoint.pt / final.pt")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--deterministic", action="store_true", help="the mean action instead of a sample")
+    p.add_argument("--seed", type=int, default=20_000, help="env seeds seed + k; the action noise's seed")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    result = evaluate_checkpoint(args.checkpoint, args.episodes, deterministic=args.deterministic, seed=args.seed)
+    print(json.dumps({k: round(v, 4) for k, v in result.items()}))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+"""recipes/evaluate.py: a checkpoint's policy on more evaluation episodes."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from edail_common import Config, train  # noqa: E402
+from edail_common.config import apply_preset  # noqa: E402
+from evaluate import evaluate_checkpoint  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def final_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    cfg = dataclasses.replace(apply_preset(Config(task="fetchpush"), "smoke"), output_dir=str(out), logger="none",
+                              progress=False)
+    train(cfg)
+    return out / cfg.name / "final.pt"
+
+
+def test_evaluate_checkpoint_is_reproducible_and_reports_the_standard_error(final_checkpoint: Path) -> None:
+    first = evaluate_checkpoint(final_checkpoint, episodes=3, seed=5)
+    assert first == evaluate_checkpoint(final_checkpoint, episodes=3, seed=5)
+    assert first["episodes"] == 3 and first["frames"] == 1024 and first["deterministic"] == 0.0
+    p = first["success_rate"]
+    assert p in (0.0, 1 / 3, 2 / 3, 1.0) and first["success_se"] == pytest.approx(math.sqrt(p * (1 - p) / 3))
+    assert 1 <= first["episode_length"] <= 60  # FetchPush: 60 steps at most
+    deterministic = evaluate_checkpoint(final_checkpoint, episodes=3, seed=5, deterministic=True)
+    assert deterministic["deterministic"] == 1.0
+
+
+def test_evaluate_checkpoint_rejects_no_episodes(final_checkpoint: Path) -> None:
+    with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):
+        evaluate_checkpoint(final_checkpoint, episodes=0)
+
+
+def test_evaluate_checkpoint_rejects_a_bc_checkpoint(tmp_path: Path) -> None:
+    path = tmp_path / "bc_final.pt"
+    torch.save({"actor": {}, "obs_norm": {}, "frames": 0, "config": {}}, path)
+    with pytest.raises(ValueError, match="needs an adversarial run's checkpoint"):
+        evaluate_checkpoint(path, episodes=2)
