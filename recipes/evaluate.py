@@ -30,21 +30,22 @@ from edail_trl.policies import make_actor_critic  # noqa: E402
 
 
 def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic: bool = False,
-                        seed: int = 20_000) -> dict[str, float]:
+                        seed: int = 20_000, normaliser_from: str | Path | None = None) -> dict[str, float]:
     """Success rate (± binomial standard error), return and length of ``episodes`` episodes of the
-    checkpoint's policy, envs seeded ``seed + k`` and actions drawn from ``torch.manual_seed(seed)``."""
+    checkpoint's policy, envs seeded ``seed + k`` and actions drawn from ``torch.manual_seed(seed)``.
+
+    ``normaliser_from``: another checkpoint of the same task whose observation statistics replace this
+    one's, to measure how much the policy's behaviour hangs on the statistics it was trained with."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    ckpt = load_checkpoint(path)
-    if not {"actor", "vecnorm"} <= set(ckpt):  # a BC final.pt has the actor and the demonstrations' normaliser
-        raise ValueError(f"{path}: needs an adversarial run's checkpoint ('actor' and 'vecnorm'); "
-                         "a BC run evaluates itself at its end")
+    ckpt = _adversarial_checkpoint(path)
+    stats = ckpt["vecnorm"] if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
     cfg = Config(**ckpt["config"])
     env = make_train_env(cfg.task, episodes, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
                          obs_clip=cfg.obs_clip)
     try:
         vecnorm = env_vecnorm(env)
-        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
+        load_vecnorm_state(vecnorm, stats)
         vecnorm.freeze()
         actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
                                      hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
@@ -60,15 +61,26 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
             "frames": float(ckpt["frames"]), "deterministic": float(deterministic), "seed": float(seed)}
 
 
+def _adversarial_checkpoint(path: str | Path) -> dict:
+    ckpt = load_checkpoint(path)
+    if not {"actor", "vecnorm"} <= set(ckpt):  # a BC final.pt has the actor and the demonstrations' normaliser
+        raise ValueError(f"{path}: needs an adversarial run's checkpoint ('actor' and 'vecnorm'); "
+                         "a BC run evaluates itself at its end")
+    return ckpt
+
+
 def main(argv: list[str] | None = None) -> dict[str, float]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", type=Path, help="a run's checkpoint.pt / final.pt")
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--deterministic", action="store_true", help="the mean action instead of a sample")
     p.add_argument("--seed", type=int, default=20_000, help="env seeds seed + k; the action noise's seed")
+    p.add_argument("--normaliser-from", type=Path, default=None,
+                   help="use this checkpoint's observation statistics instead of the evaluated one's")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    result = evaluate_checkpoint(args.checkpoint, args.episodes, deterministic=args.deterministic, seed=args.seed)
+    result = evaluate_checkpoint(args.checkpoint, args.episodes, deterministic=args.deterministic, seed=args.seed,
+                                 normaliser_from=args.normaliser_from)
     print(json.dumps({k: round(v, 4) for k, v in result.items()}))
     return result
 

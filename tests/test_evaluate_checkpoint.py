@@ -47,3 +47,22 @@ def test_evaluate_checkpoint_rejects_a_bc_checkpoint(tmp_path: Path) -> None:
     torch.save({"actor": {}, "obs_norm": {}, "frames": 0, "config": {}}, path)
     with pytest.raises(ValueError, match="needs an adversarial run's checkpoint"):
         evaluate_checkpoint(path, episodes=2)
+
+
+def test_normaliser_from_loads_the_other_checkpoints_statistics(final_checkpoint: Path, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import evaluate as evaluate_module
+
+    own = evaluate_checkpoint(final_checkpoint, episodes=2, seed=3)
+    assert evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, normaliser_from=final_checkpoint) == own
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    extra = ckpt["vecnorm"]["_extra_state"]
+    loc_key = next(k for k in extra if k.startswith("loc"))
+    extra[loc_key] = extra[loc_key] + 100.0
+    shifted = tmp_path / "shifted.pt"
+    torch.save(ckpt, shifted)
+    loaded = []
+    real = evaluate_module.load_vecnorm_state
+    monkeypatch.setattr(evaluate_module, "load_vecnorm_state", lambda vn, state: (loaded.append(state), real(vn, state)))
+    evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, normaliser_from=shifted)
+    assert torch.equal(loaded[0]["_extra_state"][loc_key], extra[loc_key])
