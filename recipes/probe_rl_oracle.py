@@ -30,9 +30,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config, parse_args  # noqa: E402
-from edail_common.evaluation import evaluate  # noqa: E402
-from edail_common.loop import (OBS, build_ppo, close_collector, env_vecnorm, episode_stats,  # noqa: E402
-                               make_collector, make_train_env, reseed_collector, train_env_options)
+from edail_common.loop import (OBS, build_ppo, close_collector, episode_stats, evaluate_now,  # noqa: E402
+                               make_collector, make_envs, reseed_collector)
 from edail_common.run_io import MetricsRecord, log_metrics  # noqa: E402
 
 from edail_trl.policies import make_actor_critic  # noqa: E402
@@ -61,12 +60,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
     (run_dir / "config.json").write_text(json.dumps({**dataclasses.asdict(cfg), "oracle_reward": kind}, indent=1))
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
-                               env_options=train_env_options(cfg))
-    vecnorm = env_vecnorm(train_env)
-    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
-    eval_vecnorm = env_vecnorm(eval_env)
+    train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
     actor, critic = make_actor_critic(train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1],
                                       hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
                                       action_spec=train_env.action_spec)
@@ -91,11 +85,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
                                                      "time/fps": batch.numel() / (now - tick)})
             tick = now
             if cfg.eval_interval and frames >= next_eval or frames >= cfg.total_frames:
-                eval_vecnorm.load_state_dict(vecnorm.state_dict())
-                eval_vecnorm.freeze()
-                eval_env.set_seed(cfg.seed + 10_000 + frames)
-                last = {f"eval/{k}": v for k, v in evaluate(actor, eval_env,
-                                                            deterministic=cfg.eval_deterministic).items()}
+                last = evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
                 metrics.update(last)
                 next_eval += cfg.eval_interval
             log_metrics(None, record, metrics, frames)

@@ -227,6 +227,31 @@ def train_env_options(cfg: Config) -> dict[str, Any]:
     return {}
 
 
+def make_envs(cfg: Config) -> tuple[TransformedEnv, StableVecNorm, TransformedEnv, StableVecNorm]:
+    """``(train_env, vecnorm, eval_env, eval_vecnorm)`` of ``cfg``: ``num_envs`` training envs sharing one
+    normaliser (seeds ``seed + i``), and ``eval_episodes`` evaluation envs (seeds ``seed + 10000 + i``) whose
+    normaliser :func:`evaluate_now` loads from the training one."""
+    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
+    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
+                               env_options=train_env_options(cfg))
+    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
+    return train_env, env_vecnorm(train_env), eval_env, env_vecnorm(eval_env)
+
+
+def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm: StableVecNorm,
+                 vecnorm: StableVecNorm, frames: int) -> dict[str, float]:
+    """``eval/success_rate``, ``eval/return``, ``eval/episode_length`` of ``actor`` at ``frames``, with a frozen
+    snapshot of the training statistics. Depends only on (seed, frames, policy): it runs in a forked RNG, so
+    it never shifts the training stream, and a resumed run evaluates exactly as the uninterrupted one."""
+    eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
+    eval_vecnorm.freeze()
+    eval_env.set_seed(cfg.seed + 10_000 + frames)
+    with torch.random.fork_rng():
+        torch.manual_seed(cfg.seed + frames)
+        result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
+    return {f"eval/{k}": v for k, v in result.items()}
+
+
 def env_vecnorm(env: TransformedEnv) -> StableVecNorm:
     """The observation normaliser of a :func:`make_train_env` env."""
     return next(t for t in env.transform if isinstance(t, StableVecNorm))
@@ -323,12 +348,7 @@ def train(cfg: Config) -> dict[str, float]:
     torch.set_num_threads(cfg.threads)
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
-    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
-                               env_options=train_env_options(cfg))
-    vecnorm = env_vecnorm(train_env)  # one set of stats for all envs
-    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
-    eval_vecnorm = env_vecnorm(eval_env)
+    train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
     obs_dim = train_env.observation_spec[OBS].shape[-1]
     act_dim = train_env.action_spec.shape[-1]
 
@@ -382,15 +402,7 @@ def train(cfg: Config) -> dict[str, float]:
                                  f"{run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
 
     def run_eval() -> dict[str, float]:
-        eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
-        eval_vecnorm.freeze()
-        # Evaluation depends only on (seed, frames, policy): it must not shift the training RNG stream, and a
-        # resumed run must evaluate exactly as the uninterrupted one.
-        eval_env.set_seed(cfg.seed + 10_000 + frames)
-        with torch.random.fork_rng():
-            torch.manual_seed(cfg.seed + frames)
-            result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
-        return {f"eval/{k}": v for k, v in result.items()}
+        return evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
 
     stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
     try:
