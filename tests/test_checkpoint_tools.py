@@ -1,4 +1,5 @@
-"""recipes/evaluate.py: a checkpoint's policy on more evaluation episodes."""
+"""Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes) and
+recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D)."""
 from __future__ import annotations
 
 import dataclasses
@@ -15,6 +16,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from edail_common import Config, train  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
+from probe_exploratory import normaliser  # noqa: E402
+from probe_normaliser_drift import drift  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -66,3 +69,26 @@ def test_normaliser_from_loads_the_other_checkpoints_statistics(final_checkpoint
     monkeypatch.setattr(evaluate_module, "load_vecnorm_state", lambda vn, state: (loaded.append(state), real(vn, state)))
     evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, normaliser_from=shifted)
     assert torch.equal(loaded[0]["_extra_state"][loc_key], extra[loc_key])
+
+
+def test_drift_is_zero_against_itself_and_follows_a_shifted_mean(final_checkpoint: Path) -> None:
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    same = drift(ckpt, ckpt, draws=2)
+    assert torch.allclose(same["scale_ratio"], torch.ones(16)) and torch.equal(same["mean_shift"], torch.zeros(16))
+    assert same["action_shift"] == 0.0 and same["logit_shift"] == 0.0
+    moved = torch.load(final_checkpoint, weights_only=True)
+    extra = moved["vecnorm"]["_extra_state"]
+    loc_key = next(k for k in extra if k.startswith("loc"))
+    var_key = next(k for k in extra if k.startswith("var"))
+    # the stored (EMA, not yet bias-corrected) E[x] of the gripper's x up by 0.01, E[x^2] raised to match:
+    # its mean moves by 0.01 / correction, its scale stays
+    old = extra[loc_key][0].clone()
+    extra[loc_key][0] = old + 0.01
+    extra[var_key][0] += (old + 0.01) ** 2 - old ** 2
+    result = drift(ckpt, moved, draws=2)
+    loc, scale = normaliser(ckpt)
+    correction = old / loc[0]
+    assert result["mean_shift"][0].item() == pytest.approx(0.01 / correction.item() / scale[0].item(), rel=1e-3)
+    assert result["scale_ratio"][0].item() == pytest.approx(1.0, abs=1e-3)
+    assert result["mean_shift"][1:].abs().max() == 0.0
+    assert result["action_shift"] > 0.0 and result["logit_shift"] > 0.0

@@ -1,0 +1,92 @@
+"""How far a run's observation statistics move between two of its checkpoints, and what that does to the policy
+and the discriminator on the same raw states.
+
+    python recipes/probe_normaliser_drift.py runs/<run>/checkpoint_1500000.pt runs/<run>/checkpoint_1750000.pt
+
+Both checkpoints must come from one run (same task and sizes). On the raw observations of the run's expert
+subset, it prints:
+
+* per feature, the ratio of the second checkpoint's scale to the first's, and the shift of the mean in units
+  of the first's scale;
+* the policy of the FIRST checkpoint, normalised once with its own statistics and once with the second's: the
+  mean change of its action mean, in units of its action std (how far the statistics alone move what it does);
+* the same for the first checkpoint's discriminator logit on the expert pairs (common (t, eps) draws for both
+  normalisations, averaged over ``--draws`` draws), when the run has a diffusion discriminator.
+
+A count-based normaliser (``--obs-norm-decay 1.0``) moves little late in a run; the recipes' default EMA
+(decay 0.9999 per frame) follows the policy's state distribution of the last few iterations.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config  # noqa: E402
+from edail_common.methods import METHODS, build_discriminator  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+from probe_exploratory import normaliser  # noqa: E402
+
+from edail_trl.data import load_demos, subset_demos  # noqa: E402
+from edail_trl.policies import make_actor_critic  # noqa: E402
+
+
+@torch.no_grad()
+def drift(first: dict, second: dict, draws: int = 16, seed: int = 0) -> dict[str, torch.Tensor | float]:
+    """``scale_ratio`` and ``mean_shift`` per feature, ``action_shift`` (mean |Δ action mean| / action std) and
+    ``logit_shift`` (mean |Δ logit|, NaN without a diffusion discriminator) on the first checkpoint's expert
+    subset, as described in the module docstring."""
+    cfg = Config(**first["config"])
+    expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
+    obs, act = expert["observation"], expert["action"]
+    (loc_a, scale_a), (loc_b, scale_b) = normaliser(first), normaliser(second)
+    if loc_a.shape != loc_b.shape:
+        raise ValueError(f"observation sizes differ: {loc_a.shape[-1]} and {loc_b.shape[-1]}; same run needed")
+    norm_a, norm_b = (obs - loc_a) / scale_a, (obs - loc_b) / scale_b
+    if cfg.obs_clip:
+        norm_a, norm_b = norm_a.clamp(-cfg.obs_clip, cfg.obs_clip), norm_b.clamp(-cfg.obs_clip, cfg.obs_clip)
+    actor, _ = make_actor_critic(obs.shape[-1], act.shape[-1], hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init)
+    actor.load_state_dict(first["actor"])
+    net = actor.module[0].module  # obs -> (loc, scale)
+    (mu_a, std), (mu_b, _) = net(norm_a), net(norm_b)
+    result: dict[str, torch.Tensor | float] = {
+        "scale_ratio": scale_b / scale_a, "mean_shift": (loc_b - loc_a) / scale_a,
+        "action_shift": ((mu_b - mu_a).abs() / std).mean().item(), "logit_shift": float("nan")}
+    if METHODS[cfg.method].discriminator == "diffusion":
+        disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
+        disc.load_state_dict(first["disc"])
+        shifts = []
+        for k in range(draws):  # the same draws for both normalisations: only the statistics differ
+            logits = []
+            for norm in (norm_a, norm_b):
+                torch.manual_seed(seed + k)
+                logits.append(disc(TensorDict(observation=norm, action=act, batch_size=[obs.shape[0]]))["disc_logit"])
+            shifts.append(logits[1] - logits[0])
+        result["logit_shift"] = torch.stack(shifts).mean(0).abs().mean().item()
+    return result
+
+
+def main(argv: list[str] | None = None) -> dict[str, torch.Tensor | float]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("first", type=Path, help="the earlier checkpoint: its policy and D are probed")
+    p.add_argument("second", type=Path, help="the later checkpoint: only its statistics are used")
+    p.add_argument("--draws", type=int, default=16, help="(t, eps) draws averaged per logit")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    first, second = load_checkpoint(args.first), load_checkpoint(args.second)
+    result = drift(first, second, draws=args.draws)
+    print(f"{args.first} ({first['frames']} frames) -> statistics of {args.second} ({second['frames']} frames)")
+    print("  scale ratio per feature:", [round(v, 3) for v in result["scale_ratio"].tolist()])
+    print("  mean shift per feature (old scales):", [round(v, 3) for v in result["mean_shift"].tolist()])
+    print(f"  policy: mean |change of the action mean| {result['action_shift']:.3f} action stds")
+    print(f"  discriminator: mean |change of the logit| on the expert pairs {result['logit_shift']:.3f}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
