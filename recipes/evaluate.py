@@ -18,6 +18,8 @@ import sys
 from pathlib import Path
 
 import torch
+from torchrl.envs import TransformedEnv
+from torchrl.modules import ProbabilisticActor
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -39,18 +41,9 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     ckpt = _adversarial_checkpoint(path)
-    stats = ckpt["vecnorm"] if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
-    cfg = Config(**ckpt["config"])
-    env = make_train_env(cfg.task, episodes, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
-                         obs_clip=cfg.obs_clip)
+    stats = None if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
+    env, actor = frozen_policy_env(ckpt, episodes, seed, stats=stats)
     try:
-        vecnorm = env_vecnorm(env)
-        load_vecnorm_state(vecnorm, stats)
-        vecnorm.freeze()
-        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
-                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
-                                     action_spec=env.action_spec)
-        actor.load_state_dict(ckpt["actor"])
         with torch.random.fork_rng():
             torch.manual_seed(seed)
             result = evaluate(actor, env, deterministic=deterministic)
@@ -59,6 +52,28 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
     p = result["success_rate"]
     return {**result, "success_se": math.sqrt(p * (1.0 - p) / episodes), "episodes": float(episodes),
             "frames": float(ckpt["frames"]), "deterministic": float(deterministic), "seed": float(seed)}
+
+
+def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
+                      stats: dict | None = None) -> tuple[TransformedEnv, ProbabilisticActor]:
+    """``num_envs`` envs of the checkpoint's task (seeds ``seed + k``) whose normaliser is frozen at the
+    checkpoint's statistics (or ``stats``, another normaliser state), and the checkpoint's actor. The caller
+    closes the env."""
+    cfg = Config(**ckpt["config"])
+    env = make_train_env(cfg.task, num_envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
+                         obs_clip=cfg.obs_clip)
+    try:
+        vecnorm = env_vecnorm(env)
+        load_vecnorm_state(vecnorm, ckpt["vecnorm"] if stats is None else stats)
+        vecnorm.freeze()
+        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
+                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                     action_spec=env.action_spec)
+        actor.load_state_dict(ckpt["actor"])
+    except BaseException:
+        env.close()
+        raise
+    return env, actor
 
 
 def _adversarial_checkpoint(path: str | Path) -> dict:

@@ -27,13 +27,12 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config  # noqa: E402
-from edail_common.loop import env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
+from evaluate import frozen_policy_env  # noqa: E402
 from probe_exploratory import buffer_pairs, normaliser  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
-from edail_trl.policies import make_actor_critic  # noqa: E402
 
 
 @torch.no_grad()
@@ -49,19 +48,12 @@ def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
 
 
 @torch.no_grad()
-def agent_pairs(ckpt: dict, cfg: Config, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def agent_pairs(ckpt: dict, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Pairs of ``steps`` steps in ``envs`` envs (episodes restart as they end), with the checkpoint's policy
     and frozen normaliser."""
-    env = make_train_env(cfg.task, envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
-                         obs_clip=cfg.obs_clip)
+    env, actor = frozen_policy_env(ckpt, envs, seed)
     try:
-        vecnorm = env_vecnorm(env)
-        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
-        vecnorm.freeze()
         obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
-        actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
-                                     action_spec=env.action_spec)
-        actor.load_state_dict(ckpt["actor"])
         rollout = env.rollout(steps, actor, break_when_any_done=False)
     finally:
         env.close()
@@ -87,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     loc, scale = normaliser(ckpt)
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
     sets = {"expert": ((expert["observation"] - loc) / scale, expert["action"]),
-            "agent": agent_pairs(ckpt, cfg, args.envs, args.steps, args.seed + 123)}
+            "agent": agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)}
     buffer = buffer_pairs(ckpt)
     if buffer[0].shape[0]:
         sets["buffer"] = buffer
