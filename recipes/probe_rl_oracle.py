@@ -83,14 +83,14 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
             now = time.perf_counter()
             metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t0,
                                                      "time/fps": batch.numel() / (now - tick)})
-            tick = now
-            if cfg.eval_interval and frames >= next_eval or frames >= cfg.total_frames:
+            if (cfg.eval_interval and frames >= next_eval) or frames >= cfg.total_frames:
                 last = evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
                 metrics.update(last)
                 next_eval += cfg.eval_interval
             log_metrics(None, record, metrics, frames)
             if frames >= cfg.total_frames:
                 break
+            tick = time.perf_counter()  # frames/s counts collection and update, not evaluation, as in train()
     finally:
         close_collector(collector)
         eval_env.close()
