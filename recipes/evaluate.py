@@ -59,7 +59,7 @@ def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
     """``num_envs`` envs of the checkpoint's task (seeds ``seed + k``) whose normaliser is frozen at the
     checkpoint's statistics (or ``stats``, another normaliser state), and the checkpoint's actor. The caller
     closes the env."""
-    cfg = Config(**ckpt["config"])
+    cfg = Config.from_saved(ckpt["config"])
     env = make_train_env(cfg.task, num_envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
                          obs_clip=cfg.obs_clip)
     try:

@@ -40,7 +40,7 @@ BLOCK_Z, TABLE_Z = 5, 0.4  # observation entry of the block's height; below this
 
 def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """(loc, scale) of the observation, as the run's ``StableVecNorm`` computes them from its checkpointed state."""
-    cfg = Config(**ckpt["config"])
+    cfg = Config.from_saved(ckpt["config"])
     vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
     with warnings.catch_warnings():  # "not initialized and not shared": only matters for collector workers
         warnings.simplefilter("ignore", UserWarning)
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(args.seed)
 
     ckpt = load_checkpoint(args.checkpoint)
-    cfg = Config(**ckpt["config"])
+    cfg = Config.from_saved(ckpt["config"])
     if cfg.task != "fetchpush":
         raise SystemExit(f"probe_exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
                          f"got task {cfg.task!r}")
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
             "buffer off-table": (obs[off], act[off]), "buffer on-table": (obs[~off], act[~off])}
     for path in [args.checkpoint, *args.score_with]:
         other = ckpt if path == args.checkpoint else load_checkpoint(path)
-        other_cfg = Config(**other["config"])
+        other_cfg = Config.from_saved(other["config"])
         disc = build_discriminator(METHODS[other_cfg.method], other_cfg, obs.shape[-1], act.shape[-1])
         disc.load_state_dict(other["disc"])
         mu, sd = normaliser(other)

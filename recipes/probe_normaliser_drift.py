@@ -41,7 +41,7 @@ def drift(first: dict, second: dict, draws: int = 16, seed: int = 0) -> dict[str
     """``scale_ratio`` and ``mean_shift`` per feature, ``action_shift`` (mean |Δ action mean| / action std) and
     ``logit_shift`` (mean |Δ logit|, NaN without a diffusion discriminator) on the first checkpoint's expert
     subset, as described in the module docstring."""
-    cfg = Config(**first["config"])
+    cfg = Config.from_saved(first["config"])
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
     obs, act = expert["observation"], expert["action"]
     (loc_a, scale_a), (loc_b, scale_b) = normaliser(first), normaliser(second)

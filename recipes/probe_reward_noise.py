@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
 
     ckpt = load_checkpoint(args.checkpoint)
-    cfg = Config(**ckpt["config"])
+    cfg = Config.from_saved(ckpt["config"])
     if METHODS[cfg.method].discriminator != "diffusion":
         raise SystemExit(f"probe_reward_noise: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
     loc, scale = normaliser(ckpt)

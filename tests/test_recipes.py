@@ -106,6 +106,23 @@ def test_config_errors_name_the_field() -> None:
         Config(obs_clip=-1.0)
 
 
+def test_default_normaliser_is_the_references_vecnormalize() -> None:
+    """The recipes' default normaliser is the reference's VecNormalize: count-based statistics, clip +-10,
+    in the Config and in ``make_train_env`` alike."""
+    from edail_common.loop import env_vecnorm, make_train_env
+    from torchrl.envs import ClipTransform
+
+    cfg = Config()
+    assert (cfg.obs_norm_decay, cfg.obs_clip) == (1.0, 10.0)
+    env = make_train_env("maze2d", num_envs=2, seed=0)
+    try:
+        assert env_vecnorm(env).decay == 1.0
+        clips = [t for t in env.transform if isinstance(t, ClipTransform)]
+        assert len(clips) == 1 and (clips[0].low.item(), clips[0].high.item()) == (-10.0, 10.0)
+    finally:
+        env.close()
+
+
 def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     """``obs_norm_decay=1`` is count-based (every frame weighs the same); ``obs_clip`` clips the env's
     normalised observations and the expert batches alike."""
@@ -123,7 +140,7 @@ def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     env.close()
 
     count_based = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    ema = StableVecNorm(in_keys=["observation"], decay=0.9999, reduce_batch_dims=True)  # as make_train_env
+    ema = StableVecNorm(in_keys=["observation"], decay=0.9999, reduce_batch_dims=True)  # the default before session 9
     for vn in (count_based, ema):
         vn._maybe_stateful_init(TensorDict(observation=torch.zeros(8, 1), batch_size=[8]))
         for value, steps in ((0.0, 5000), (1.0, 1250)):  # 40k frames of 0, then 10k frames of 1
@@ -255,3 +272,19 @@ def test_train_end_on_success_false_runs_training_episodes_to_the_time_limit() -
     first = int(success.nonzero()[0])
     assert success[first:].all() and not td["next", "terminated"].any()
     assert td["next", "done"].flatten().nonzero().flatten().tolist() == [59]
+
+
+def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
+    """A checkpoint saved before ``obs_norm_decay``/``obs_clip`` existed ran with the EMA and no clip; resuming
+    it (and evaluating it) must not switch it to the new count-based default."""
+    import torch
+
+    old = dataclasses.asdict(Config())
+    del old["obs_norm_decay"], old["obs_clip"]
+    assert (Config.from_saved(old).obs_norm_decay, Config.from_saved(old).obs_clip) == (0.9999, 0.0)
+    new = {**old, "obs_norm_decay": 1.0, "obs_clip": 10.0}
+    assert (Config.from_saved(new).obs_norm_decay, Config.from_saved(new).obs_clip) == (1.0, 10.0)
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"config": old}, path)
+    cfg = parse_args(Config(), ["--resume", str(path), "--seed", "7"])
+    assert (cfg.obs_norm_decay, cfg.obs_clip, cfg.seed) == (0.9999, 0.0, 7)

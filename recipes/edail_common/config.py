@@ -44,11 +44,11 @@ class Config:
                                 "is collected during the update (policy lag); see docs/benchmarks.md",
                         choices=COLLECTORS)
     collector_workers: int = _f(2, "worker processes of the multisync / async collectors")
-    obs_norm_decay: float = _f(0.9999, "decay per frame of the observation normaliser's running mean/var "
-                                       "(VecNormV2; memory ~1/(1-decay) frames; 1.0: count-based, the reference's "
-                                       "VecNormalize)")
-    obs_clip: float = _f(0.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
-                              "batches (0: no clip; reference: 10)")
+    obs_norm_decay: float = _f(1.0, "decay per frame of the observation normaliser's running mean/var (1.0: "
+                                     "count-based, the reference's VecNormalize; < 1: VecNormV2's EMA, memory "
+                                     "~1/(1-decay) frames, the default before session 9 was 0.9999)")
+    obs_clip: float = _f(10.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
+                               "batches (reference: 10; 0: no clip, the default before session 9)")
     train_end_on_success: bool = _f(True, "training episodes end at the first success, as the task does (False: "
                                           "they run on to the time limit, success stays sticky; evaluation keeps "
                                           "the task's protocol; no effect on tasks that never end at success)")
@@ -111,6 +111,16 @@ class Config:
     threads: int = _f(1, "torch threads (tiny nets: 1 is fastest)")
     progress: bool = _f(True, "show a progress bar")
 
+    @classmethod
+    def from_saved(cls, saved: dict[str, Any]) -> "Config":
+        """The config of a saved run (a checkpoint's ``"config"``). A field the saved run predates takes the
+        value it had then (:data:`SAVED_DEFAULTS`), so an old run resumes and is evaluated as it ran.
+
+        >>> Config.from_saved({"task": "fetchpush"}).obs_norm_decay   # saved before the field existed
+        0.9999
+        """
+        return cls(**{**SAVED_DEFAULTS, **saved})
+
     def __post_init__(self) -> None:
         self.validate()
 
@@ -154,6 +164,9 @@ class Config:
 
 
 # Presets are override dicts applied on top of a recipe's config.
+# Defaults that changed after runs were saved without the field: the value those runs used.
+SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0}  # EMA, no clip (until session 9)
+
 PRESETS: dict[str, dict[str, Any]] = {
     # One iteration of every phase, in well under a minute on 2 CPU cores.
     "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
@@ -202,7 +215,7 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     preset = args.pop("preset")
     if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
         from .run_io import load_checkpoint
-        cfg = Config(**load_checkpoint(args["resume"])["config"])
+        cfg = Config.from_saved(load_checkpoint(args["resume"])["config"])
     else:
         cfg = apply_preset(base, preset)
     overrides = {k: v for k, v in args.items() if v is not None}

@@ -199,11 +199,11 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
 
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
-                   stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 0.9999,
-                   obs_clip: float = 0.0, env_options: dict[str, Any] | None = None) -> TransformedEnv:
+                   stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 1.0,
+                   obs_clip: float = 10.0, env_options: dict[str, Any] | None = None) -> TransformedEnv:
     """A training (or evaluation) env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for
     all envs, decay ``obs_norm_decay``; 1.0 is count-based), then a ``ClipTransform`` to ``±obs_clip`` when
-    ``obs_clip > 0`` (the reference's VecNormalize: count-based, clip 10). :func:`env_vecnorm` finds the
+    ``obs_clip > 0``. The defaults are the reference's VecNormalize: count-based, clip 10. :func:`env_vecnorm` finds the
     normaliser again.
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
