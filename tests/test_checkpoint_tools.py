@@ -1,5 +1,6 @@
-"""Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes) and
-recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D)."""
+"""Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
+recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
+recipes/probe_push_failures.py (how FetchPush episodes fail)."""
 from __future__ import annotations
 
 import dataclasses
@@ -18,6 +19,7 @@ from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
 from probe_exploratory import normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
+from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +94,46 @@ def test_drift_is_zero_against_itself_and_follows_a_shifted_mean(final_checkpoin
     assert result["scale_ratio"][0].item() == pytest.approx(1.0, abs=1e-3)
     assert result["mean_shift"][1:].abs().max() == 0.0
     assert result["action_shift"] > 0.0 and result["logit_shift"] > 0.0
+
+
+def _push_episode(block_path: list[tuple[float, float, float]]) -> torch.Tensor:
+    """Raw 16-d FetchPush states: gripper at the origin, goal at (0, -0.2), the block along ``block_path``."""
+    raw = torch.zeros(len(block_path), 16)
+    raw[:, 3:6] = torch.tensor(block_path)
+    raw[:, 6:9] = raw[:, 3:6] - raw[:, 0:3]
+    raw[:, 13:15] = torch.tensor([0.0, -0.2])
+    return raw
+
+
+def test_push_failure_classes_and_distances_by_hand() -> None:
+    z = 0.425
+    episodes = torch.stack([
+        _push_episode([(0, 0, z), (0, -0.1, z), (0.01, -0.18, z)]),          # success (flag set)
+        _push_episode([(0, 0, z), (-0.1, -0.2, z), (-0.3, -0.5, 0.02)]),     # passes 10 cm to the side, falls
+        _push_episode([(0, 0, z), (0.005, 0, z), (0.005, 0, z)]),            # moves 5 mm: untouched
+        _push_episode([(0, 0, z), (0, 0.05, z), (0, 0.1, z)]),               # pushed the wrong way
+        _push_episode([(0, 0, z), (0, -0.05, z), (0.03, -0.1, z)]),          # half-way, 3 cm to the side
+    ])
+    out = classify(episodes, torch.tensor([True, False, False, False, False]))
+    assert [CLASSES[i] for i in out["label"]] == list(CLASSES)
+    assert out["final_distance"].tolist() == pytest.approx([math.hypot(0.01, 0.02), math.hypot(0.3, 0.3),
+                                                             math.hypot(0.005, 0.2), 0.3, math.hypot(0.03, 0.1)],
+                                                            abs=1e-6)
+    assert out["closest_distance"][1].item() == pytest.approx(0.1, abs=1e-6)
+    # level with the goal at step 1 (10 cm off the line); never level, largest progress at the last step
+    assert out["lateral_miss"].tolist() == pytest.approx([0.01, 0.1, 0.0, 0.0, 0.03], abs=1e-6)
+    summary = summarise(out)
+    assert [summary[c] for c in CLASSES] == [0.2] * 5 and summary["episodes"] == 5.0
+    # closest distances of the four failures: 0.1, 0.2, 0.2, hypot(0.03, 0.1); torch's median is the lower middle
+    assert summary["failed_closest_distance_median"] == pytest.approx(math.hypot(0.03, 0.1), abs=1e-6)
+
+
+def test_push_failure_rollout_matches_evaluate(final_checkpoint: Path) -> None:
+    """The probe plays the same episodes as recipes/evaluate.py: the same success flags, seed for seed."""
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    raw, success = rollout_raw(ckpt, episodes=3, seed=5)
+    assert raw.shape[0] == 3 and raw.shape[-1] == 16 and 2 <= raw.shape[1] <= 61
+    assert success.float().mean().item() == evaluate_checkpoint(final_checkpoint, episodes=3, seed=5)["success_rate"]
+    assert (raw[:, 0, 5] - 0.425).abs().max() < 0.01  # the raw block height on the table, not a normalised one
+    with pytest.raises(ValueError, match="reads the 16-d fetchpush observation; this run's task is 'maze2d'"):
+        rollout_raw({**ckpt, "config": {**ckpt["config"], "task": "maze2d"}}, episodes=1)

@@ -1,0 +1,133 @@
+"""How a FetchPush policy's episodes end: success, or which kind of failure.
+
+    python recipes/probe_push_failures.py runs/<fetchpush run>/final.pt --episodes 200 [--deterministic]
+
+The checkpoint's policy runs the first episode of ``--episodes`` evaluation envs, exactly as
+``recipes/evaluate.py`` does (frozen normaliser, env seeds 20000 + k, stochastic actions unless
+``--deterministic``), and each episode is put in one class by its raw (unnormalised) states:
+
+* ``success``: the block came within 5 cm of the goal (the task's success);
+* ``fell``: the block ended below ``z = 0.40`` (the table top holds it at 0.425): pushed off the table;
+* ``untouched``: the block moved less than 1 cm in xy;
+* ``away``: the block moved but ended no nearer the goal than it started;
+* ``short``: the block ended nearer the goal, not within 5 cm.
+
+It prints one JSON line: the fraction of episodes in each class, plus the medians over the failed episodes of
+the block's final and closest distance to the goal, the gripper's closest distance to the block, and the
+block's lateral miss (its distance from the start→goal line when it is first level with the goal, or at its
+largest progress towards it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from torchrl.envs import RenameTransform
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+from evaluate import frozen_policy_env  # noqa: E402
+
+TABLE_DROP_Z = 0.40  # the block rests at z = 0.425 on the table; below 0.40 it has left it
+GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  # the 16-d DRAIL observation
+CLASSES = ("success", "fell", "untouched", "away", "short")
+
+
+def classify(raw: torch.Tensor, success: torch.Tensor, threshold: float = 0.05) -> dict[str, torch.Tensor]:
+    """Per-episode class and distances from raw observations ``[n, T + 1, 16]`` (the reset state, then each
+    step's next state, up to the end of the episode; a finished episode's later rows repeat its last state)
+    and the success flag ``[n]``.
+
+    >>> raw = torch.zeros(2, 3, 16); raw[..., 5] = 0.425; raw[:, :, 13] = 0.2   # goal 20 cm along x
+    >>> raw[0, 1:, 3] = 0.18                                       # episode 0: block pushed to 2 cm off
+    >>> out = classify(raw, torch.tensor([True, False]))
+    >>> [CLASSES[i] for i in out["label"]], [round(d, 2) for d in out["final_distance"].tolist()]
+    (['success', 'untouched'], [0.02, 0.2])
+    """
+    block0, goal = raw[:, 0, BLOCK][:, :2], raw[:, 0, GOAL][:, :2]
+    block_xy = raw[..., BLOCK][..., :2]
+    start = (block0 - goal).norm(dim=-1)
+    dist = (block_xy - goal[:, None]).norm(dim=-1)
+    final = dist[:, -1]
+    moved = (block_xy[:, -1] - block0).norm(dim=-1)
+    fell = raw[:, -1, BLOCK][:, 2] < TABLE_DROP_Z
+    label = torch.full_like(final, CLASSES.index("short"), dtype=torch.long)
+    label[final >= start] = CLASSES.index("away")
+    label[moved < 0.01] = CLASSES.index("untouched")
+    label[fell] = CLASSES.index("fell")
+    label[success] = CLASSES.index("success")
+    # lateral miss: the block's distance from the start->goal line at the first step it is level with the goal
+    # (its progress along the line reaches the goal's), or at its largest progress if it never gets there
+    axis = (goal - block0) / start.clamp_min(1e-6)[:, None]
+    along = ((block_xy - block0[:, None]) * axis[:, None]).sum(-1)
+    reached = along >= start[:, None]
+    level = torch.where(reached.any(dim=1), reached.float().argmax(dim=1), along.argmax(dim=1))
+    offset = block_xy[torch.arange(len(raw)), level] - block0
+    lateral = (offset - (offset * axis).sum(-1, keepdim=True) * axis).norm(dim=-1)
+    return {"label": label, "final_distance": final, "closest_distance": dist.min(dim=1).values,
+            "closest_gripper": raw[..., REL].norm(dim=-1).min(dim=1).values, "lateral_miss": lateral}
+
+
+def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
+                deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """The raw observations ``[episodes, T + 1, 16]`` of each env's first episode (padded with its last state)
+    and their success flags, from the checkpoint's policy in frozen-normaliser evaluation envs."""
+    cfg = Config.from_saved(ckpt["config"])
+    if cfg.task != "fetchpush":
+        raise ValueError(f"probe_push_failures reads the 16-d fetchpush observation; this run's task is {cfg.task!r}")
+    env, actor = frozen_policy_env(ckpt, episodes, seed)
+    try:
+        # a copy of the observation before the normaliser sees it (the env's first transform)
+        env.insert_transform(0, RenameTransform(["observation"], ["raw_observation"], create_copy=True))
+        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with torch.no_grad(), torch.random.fork_rng(), set_exploration_type(mode):
+            torch.manual_seed(seed)  # as recipes/evaluate.py: the same episodes, the same action noise
+            td = env.reset()
+            states, success = [td["raw_observation"]], torch.zeros(episodes, dtype=torch.bool)
+            finished = torch.zeros(episodes, dtype=torch.bool)
+            while not finished.all():
+                td, td_next = env.step_and_maybe_reset(actor(td))
+                nxt = td["next"]
+                # a finished episode's row keeps repeating its final state
+                states.append(torch.where(finished[:, None], states[-1], nxt["raw_observation"]))
+                new = nxt["done"].reshape(episodes) & ~finished
+                success[new] = nxt["success"].reshape(episodes)[new]
+                finished |= new
+                td = td_next
+    finally:
+        env.close()
+    raw = torch.stack(states, dim=1)
+    return raw, success
+
+
+def summarise(out: dict[str, torch.Tensor]) -> dict[str, float]:
+    n = len(out["label"])
+    result = {c: (out["label"] == i).sum().item() / n for i, c in enumerate(CLASSES)}
+    failed = out["label"] != CLASSES.index("success")
+    for key in ("final_distance", "closest_distance", "closest_gripper", "lateral_miss"):
+        result[f"failed_{key}_median"] = out[key][failed].median().item() if failed.any() else float("nan")
+    return {**result, "episodes": float(n)}
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="a fetchpush run's checkpoint.pt / final.pt")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--deterministic", action="store_true", help="the mean action instead of a sample")
+    p.add_argument("--seed", type=int, default=20_000)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    raw, success = rollout_raw(load_checkpoint(args.checkpoint), args.episodes, args.seed, args.deterministic)
+    result = summarise(classify(raw, success))
+    print(json.dumps({k: round(v, 4) for k, v in result.items()}))
+    return result
+
+
+if __name__ == "__main__":
+    main()
