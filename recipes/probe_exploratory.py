@@ -14,7 +14,7 @@ For the checkpoint of an EDAIL FetchPush run it prints:
 and the same D columns for every ``--score-with`` checkpoint (e.g. a DRAIL run, whose D never trained on
 exploratory positives), each with its own normaliser statistics. The buffer stores observations normalised with
 the statistics in force when they were selected; they are mapped back with the checkpoint's final statistics,
-which is exact for a count-based normaliser and an approximation for the recipes' EMA (docs/concepts.md §6).
+which is exact for the recipes' count-based normaliser and an approximation for an EMA (docs/concepts.md §6).
 """
 from __future__ import annotations
 
@@ -46,6 +46,14 @@ def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
         warnings.simplefilter("ignore", UserWarning)
         vecnorm.load_state_dict(ckpt["vecnorm"])
     return vecnorm.loc["observation"], vecnorm.scale["observation"]
+
+
+def normalise(obs: torch.Tensor, ckpt: dict) -> torch.Tensor:
+    """Raw observations as the run's policy and D saw them: the checkpoint's statistics, then its ``obs_clip``."""
+    loc, scale = normaliser(ckpt)
+    clip = Config.from_saved(ckpt["config"]).obs_clip
+    z = (obs - loc) / scale
+    return z.clamp(-clip, clip) if clip else z
 
 
 def buffer_pairs(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -104,9 +112,8 @@ def main(argv: list[str] | None = None) -> None:
         mu, sd = normaliser(other)
         cells = []
         for name, (o, a) in sets.items():
-            z = (o - mu) / sd
-            absmax = z.abs().amax(-1).mean().item() if len(z) else float("nan")
-            cells.append(f"{name}: D {mean_d(disc, z, a, args.draws):.3f}, max|z| {absmax:.1f}")
+            absmax = ((o - mu) / sd).abs().amax(-1).mean().item() if len(o) else float("nan")  # before the clip
+            cells.append(f"{name}: D {mean_d(disc, normalise(o, other), a, args.draws):.3f}, max|z| {absmax:.1f}")
         print(f"  D of {path} ({other_cfg.method}): " + "; ".join(cells))
 
 

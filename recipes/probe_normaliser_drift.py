@@ -13,8 +13,9 @@ subset, it prints:
 * the same for the first checkpoint's discriminator logit on the expert pairs (common (t, eps) draws for both
   normalisations, averaged over ``--draws`` draws), when the run has a diffusion discriminator.
 
-A count-based normaliser (``--obs-norm-decay 1.0``) moves little late in a run; the recipes' default EMA
-(decay 0.9999 per frame) follows the policy's state distribution of the last few iterations.
+The recipes' count-based normaliser (``--obs-norm-decay 1.0``, the default) moves little late in a run; an EMA
+(``--obs-norm-decay 0.9999``, the default before session 9) follows the policy's state distribution of the last
+few iterations.
 """
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ from edail_common.config import Config  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 from evaluate import frozen_policy_env  # noqa: E402
-from probe_exploratory import buffer_pairs, normaliser  # noqa: E402
+from probe_exploratory import buffer_pairs, normalise  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 
@@ -76,9 +76,8 @@ def main(argv: list[str] | None = None) -> None:
     cfg = Config.from_saved(ckpt["config"])
     if METHODS[cfg.method].discriminator != "diffusion":
         raise SystemExit(f"probe_reward_noise: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
-    loc, scale = normaliser(ckpt)
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
-    sets = {"expert": ((expert["observation"] - loc) / scale, expert["action"]),
+    sets = {"expert": (normalise(expert["observation"], ckpt), expert["action"]),
             "agent": agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)}
     buffer = buffer_pairs(ckpt)
     if buffer[0].shape[0]:

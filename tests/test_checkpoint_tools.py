@@ -17,7 +17,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from edail_common import Config, train  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
-from probe_exploratory import normaliser  # noqa: E402
+from probe_exploratory import normalise, normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
 
@@ -137,3 +137,15 @@ def test_push_failure_rollout_matches_evaluate(final_checkpoint: Path) -> None:
     assert (raw[:, 0, 5] - 0.425).abs().max() < 0.01  # the raw block height on the table, not a normalised one
     with pytest.raises(ValueError, match="reads the 16-d fetchpush observation; this run's task is 'maze2d'"):
         rollout_raw({**ckpt, "config": {**ckpt["config"], "task": "maze2d"}}, episodes=1)
+
+
+def test_probes_normalise_expert_states_as_the_run_did(final_checkpoint: Path) -> None:
+    """The probes' raw -> normalised map is the run's: its statistics, then its clip (the default +-10)."""
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    loc, scale = normaliser(ckpt)
+    raw = torch.stack([loc + 0.5 * scale, loc + 1e6 * scale, loc - 1e6 * scale])
+    z = normalise(raw, ckpt)
+    assert torch.allclose(z[0], torch.full((16,), 0.5), atol=1e-4)
+    assert torch.equal(z[1], torch.full((16,), 10.0)) and torch.equal(z[2], torch.full((16,), -10.0))
+    unclipped = {**ckpt, "config": {**ckpt["config"], "obs_clip": 0.0}}
+    assert normalise(raw, unclipped)[1].min() > 1e5
