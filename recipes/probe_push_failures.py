@@ -15,7 +15,8 @@ The checkpoint's policy runs the first episode of ``--episodes`` evaluation envs
 It prints one JSON line: the fraction of episodes in each class, plus the medians over the failed episodes of
 the block's final and closest distance to the goal, the gripper's closest distance to the block, and the
 block's lateral miss (its distance from the start→goal line when it is first level with the goal, or at its
-largest progress towards it).
+largest progress towards it), and, of the failures more than 1 cm off that line, the share on its left (seen
+travelling from the block's start to the goal; a policy without a bias misses on either side about equally).
 """
 from __future__ import annotations
 
@@ -70,8 +71,10 @@ def classify(raw: torch.Tensor, success: torch.Tensor, threshold: float = 0.05) 
     level = torch.where(reached.any(dim=1), reached.float().argmax(dim=1), along.argmax(dim=1))
     offset = block_xy[torch.arange(len(raw)), level] - block0
     lateral = (offset - (offset * axis).sum(-1, keepdim=True) * axis).norm(dim=-1)
+    left = axis[:, 0] * offset[:, 1] - axis[:, 1] * offset[:, 0] > 0  # seen travelling from the start to the goal
     return {"label": label, "final_distance": final, "closest_distance": dist.min(dim=1).values,
-            "closest_gripper": raw[..., REL].norm(dim=-1).min(dim=1).values, "lateral_miss": lateral}
+            "closest_gripper": raw[..., REL].norm(dim=-1).min(dim=1).values, "lateral_miss": lateral,
+            "miss_left": left}
 
 
 def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
@@ -112,6 +115,8 @@ def summarise(out: dict[str, torch.Tensor]) -> dict[str, float]:
     failed = out["label"] != CLASSES.index("success")
     for key in ("final_distance", "closest_distance", "closest_gripper", "lateral_miss"):
         result[f"failed_{key}_median"] = out[key][failed].median().item() if failed.any() else float("nan")
+    aside = failed & (out["lateral_miss"] > 0.01)  # failures whose block left the line by more than 1 cm
+    result["failed_miss_left_share"] = out["miss_left"][aside].float().mean().item() if aside.any() else float("nan")
     return {**result, "episodes": float(n)}
 
 
