@@ -1,6 +1,7 @@
 """Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
 recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
-recipes/probe_push_failures.py (how FetchPush episodes fail)."""
+recipes/probe_push_failures.py (how FetchPush episodes fail) and recipes/probe_action_sensitivity.py (how
+sharply D scores an action change)."""
 from __future__ import annotations
 
 import dataclasses
@@ -17,6 +18,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from edail_common import Config, train  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
+from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
+from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
 from probe_exploratory import normalise, normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
@@ -152,3 +155,36 @@ def test_probes_normalise_expert_states_as_the_run_did(final_checkpoint: Path) -
     assert torch.equal(z[1], torch.full((16,), 10.0)) and torch.equal(z[2], torch.full((16,), -10.0))
     unclipped = {**ckpt, "config": {**ckpt["config"], "obs_clip": 0.0}}
     assert normalise(raw, unclipped)[1].min() > 1e5
+
+
+def test_shifted_logits_by_hand() -> None:
+    """A discriminator whose logit is -(a_x - 0.1)^2 + noise: the mean logits of the shifts are exact (common
+    draws cancel the noise in the differences) and the one-draw noise is the noise's std."""
+    from tensordict import TensorDict
+
+    def disc(td: TensorDict) -> TensorDict:
+        noise = torch.randn(td.batch_size[0], 1)
+        return td.set("disc_logit", -(td["action"][:, :1] - 0.1) ** 2 + noise)
+
+    obs, act = torch.zeros(4000, 2), torch.zeros(4000, 3)
+    logits, noise = shifted_logits(disc, obs, act, 0, [-0.1, 0.1, 0.2], draws=8)
+    assert list(logits) == [-0.1, 0.0, 0.1, 0.2]
+    base = logits[0.0]
+    for shift, value in logits.items():  # differences are exact: the same draws for every shift
+        assert value - base == pytest.approx(-(shift - 0.1) ** 2 + 0.01, abs=1e-5)
+    assert noise == pytest.approx(1.0, abs=0.05)
+
+
+def test_push_phase_keeps_the_push() -> None:
+    raw = torch.zeros(3, 16)
+    raw[:, 2], raw[:, 5] = torch.tensor([0.43, 0.55, 0.43]), torch.tensor([0.425, 0.425, 0.30])
+    raw[:, 6:8] = torch.tensor([[0.04, 0.0], [0.04, 0.0], [0.04, 0.0]])
+    assert push_phase(raw).tolist() == [True, False, False]  # gripper above the block; block off the table
+
+
+def test_action_sensitivity_runs_on_a_checkpoint(final_checkpoint: Path) -> None:
+    out = action_sensitivity([str(final_checkpoint), "--envs", "2", "--steps", "5", "--draws", "2",
+                              "--shifts", "0.5"])
+    assert out["pairs"] == 10 and set(out["mean_logit"]) == {"+0", "+0.5"} and out["one_draw_noise"] > 0
+    with pytest.raises(SystemExit, match="--dim must be in \\[0, 3\\), got 3"):
+        action_sensitivity([str(final_checkpoint), "--envs", "1", "--steps", "2", "--dim", "3"])

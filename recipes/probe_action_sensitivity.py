@@ -1,0 +1,91 @@
+"""How sharply a run's discriminator rewards a change of the agent's action, against its draw noise.
+
+    python recipes/probe_action_sensitivity.py runs/<run>/final.pt --dim 0 --shifts -0.2 -0.1 0.1 0.2 [--push-phase]
+
+The checkpoint's policy plays ``--envs`` × ``--steps`` steps (frozen normaliser, as ``recipes/evaluate.py``).
+On those states, the agent's actions are shifted by each ``--shifts`` value along action entry ``--dim`` and
+scored by the checkpoint's discriminator, every variant with the same ``--draws`` (t, ε) draws (common random
+numbers: the differences between variants carry no draw noise). It prints one JSON line: the agent pairs' mean
+action and its std, the mean logit (mean of the draws) of each shift, and the one-draw logit's noise (the std
+across draws of one pair's logit, averaged over pairs) that a per-step reward of one draw carries.
+
+``--push-phase`` (FetchPush only) keeps the steps where the gripper is at the block's height and within 6 cm
+of it, with the block on the table: the push itself.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.config import Config  # noqa: E402
+from edail_common.methods import METHODS, build_discriminator  # noqa: E402
+from edail_common.run_io import load_checkpoint  # noqa: E402
+from probe_exploratory import normaliser  # noqa: E402
+from probe_reward_noise import agent_pairs, draw_logits  # noqa: E402
+
+
+def push_phase(raw: torch.Tensor) -> torch.Tensor:
+    """FetchPush steps of the push: gripper at the block's height (±3 cm) and within 6 cm of it in xy, block on
+    the table (raw 16-d observations)."""
+    return ((raw[:, 2] - raw[:, 5]).abs() < 0.03) & (raw[:, 6:8].norm(dim=-1) < 0.06) & (raw[:, 5] > 0.41)
+
+
+@torch.no_grad()
+def shifted_logits(disc, obs: torch.Tensor, act: torch.Tensor, dim: int, shifts: list[float], draws: int,
+                   seed: int = 0) -> tuple[dict[float, float], float]:
+    """Mean logit of the pairs with ``act[:, dim] + shift`` for each shift (0 included), every variant with the
+    same draws; and the one-draw noise (std over draws per pair, averaged) of the unshifted pairs."""
+    out, noise = {}, float("nan")
+    for shift in sorted({0.0, *shifts}):
+        moved = act.clone()
+        moved[:, dim] += shift
+        torch.manual_seed(seed)  # the same (t, eps) draws for every shift
+        logits = draw_logits(disc, obs, moved, draws)
+        out[shift] = logits.mean().item()
+        if shift == 0.0:
+            noise = logits.std(dim=0).mean().item()
+    return out, noise
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="a DRAIL / EDAIL checkpoint.pt / final.pt")
+    p.add_argument("--dim", type=int, default=0, help="action entry to shift")
+    p.add_argument("--shifts", type=float, nargs="+", default=[-0.2, -0.1, 0.1, 0.2])
+    p.add_argument("--envs", type=int, default=32)
+    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--draws", type=int, default=32, help="(t, eps) draws per logit")
+    p.add_argument("--push-phase", action="store_true", help="FetchPush: only the steps of the push")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    ckpt = load_checkpoint(args.checkpoint)
+    cfg = Config.from_saved(ckpt["config"])
+    if METHODS[cfg.method].discriminator != "diffusion":
+        raise SystemExit(f"probe_action_sensitivity: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
+    if args.push_phase and cfg.task != "fetchpush":
+        raise SystemExit(f"probe_action_sensitivity: --push-phase reads FetchPush states, got task {cfg.task!r}")
+    obs, act = agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)
+    if not 0 <= args.dim < act.shape[-1]:
+        raise SystemExit(f"probe_action_sensitivity: --dim must be in [0, {act.shape[-1]}), got {args.dim}")
+    if args.push_phase:
+        loc, scale = normaliser(ckpt)
+        keep = push_phase(obs * scale + loc)  # an entry clipped at obs_clip maps back to the clip's edge
+        obs, act = obs[keep], act[keep]
+    disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
+    disc.load_state_dict(ckpt["disc"])
+    logits, noise = shifted_logits(disc, obs, act, args.dim, args.shifts, args.draws, args.seed)
+    result = {"pairs": obs.shape[0], "action_mean": act.mean(0).tolist(), "action_std": act.std(0).tolist(),
+              "mean_logit": {f"{k:+g}": v for k, v in logits.items()}, "one_draw_noise": noise}
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
