@@ -2,7 +2,7 @@
 
     python recipes/plot_curves.py runs/edail_fetchpush_0.01_s* --metric eval/success_rate --out curve.png
 
-Runs are grouped by their name without the ``_s<seed>`` suffix; each group is one line with a band.
+Runs are grouped by their name without the ``_s<seed>`` tag; each group is one line with a band.
 """
 from __future__ import annotations
 
@@ -49,7 +49,9 @@ def run_name(path: Path) -> str:
 
 
 def group_name(run_dir: Path) -> str:
-    return re.sub(r"_s\d+$", "", run_name(run_dir))
+    """The run's name without its seed tag ``_s<seed>``, at the end or before a suffix of its variant
+    (``edail_fetchpush_0.01_s3_bootsucc`` and ``..._s0_bootsucc`` are one group)."""
+    return re.sub(r"_s\d+(?=_|$)", "", run_name(run_dir), count=1)
 
 
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100) -> tuple[np.ndarray, ...]:

@@ -378,6 +378,8 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     (tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl").write_text(text)
     assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2") == "edail_maze2d_0.01"
     assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl") == "edail_maze2d_0.01"
+    assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_s3_bootsucc_5e6") == "edail_fetchpush_0.01_bootsucc_5e6"
+    assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_smoke_s1") == "edail_fetchpush_0.01_smoke"
 
 
 def test_window_means_docstring_example_runs():
