@@ -17,6 +17,9 @@ the block's final and closest distance to the goal, the gripper's closest distan
 block's lateral miss (its distance from the start→goal line when it is first level with the goal, or at its
 largest progress towards it), and, of the failures more than 1 cm off that line, the share on its left (seen
 travelling from the block's start to the goal; a policy without a bias misses on either side about equally).
+Over all episodes whose block moved, ``contact_behind_share`` is the share whose first contact (the first state
+with the block 1 cm from its start) had the gripper behind the block, on its far side from the goal, where the
+expert pushes from; a policy that goes straight for the block meets it from the goal's side and pushes it away.
 """
 from __future__ import annotations
 
@@ -40,7 +43,7 @@ GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  #
 CLASSES = ("success", "fell", "untouched", "away", "short")
 
 
-def classify(raw: torch.Tensor, success: torch.Tensor, threshold: float = 0.05) -> dict[str, torch.Tensor]:
+def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor]:
     """Per-episode class and distances from raw observations ``[n, T + 1, 16]`` (the reset state, then each
     step's next state, up to the end of the episode; a finished episode's later rows repeat its last state)
     and the success flag ``[n]``.
@@ -72,9 +75,14 @@ def classify(raw: torch.Tensor, success: torch.Tensor, threshold: float = 0.05) 
     offset = block_xy[torch.arange(len(raw)), level] - block0
     lateral = (offset - (offset * axis).sum(-1, keepdim=True) * axis).norm(dim=-1)
     left = axis[:, 0] * offset[:, 1] - axis[:, 1] * offset[:, 0] > 0  # seen travelling from the start to the goal
+    # first contact: the first state with the block 1 cm or more from its start (the "untouched" threshold);
+    # was the gripper behind it (on its far side from the goal, where a push sends it towards the goal)?
+    shifted = (block_xy - block0[:, None]).norm(dim=-1) >= 0.01
+    first = shifted.float().argmax(dim=1)
+    gripper_from_block = -raw[torch.arange(len(raw)), first, REL][:, :2]
     return {"label": label, "final_distance": final, "closest_distance": dist.min(dim=1).values,
             "closest_gripper": raw[..., REL].norm(dim=-1).min(dim=1).values, "lateral_miss": lateral,
-            "miss_left": left}
+            "miss_left": left, "touched": shifted.any(dim=1), "contact_behind": (gripper_from_block * -axis).sum(-1) > 0}
 
 
 def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
@@ -115,6 +123,8 @@ def summarise(out: dict[str, torch.Tensor]) -> dict[str, float]:
     failed = out["label"] != CLASSES.index("success")
     for key in ("final_distance", "closest_distance", "closest_gripper", "lateral_miss"):
         result[f"failed_{key}_median"] = out[key][failed].median().item() if failed.any() else float("nan")
+    touched = out["touched"]
+    result["contact_behind_share"] = out["contact_behind"][touched].float().mean().item() if touched.any() else float("nan")
     aside = failed & (out["lateral_miss"] > 0.01)  # failures whose block left the line by more than 1 cm
     result["failed_miss_left_share"] = out["miss_left"][aside].float().mean().item() if aside.any() else float("nan")
     return {**result, "episodes": float(n)}

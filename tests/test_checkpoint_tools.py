@@ -127,11 +127,16 @@ def test_push_failure_classes_and_distances_by_hand() -> None:
     assert out["lateral_miss"].tolist() == pytest.approx([0.01, 0.1, 0.0, 0.0, 0.03], abs=1e-6)
     # travelling -y, +x is on the left: episodes 0 and 4 end left of the line, episode 1 right
     assert out["miss_left"].tolist() == [True, False, False, False, True]
+    # the gripper sits at the origin; the goal is at -y, so "behind" the block is +y of it: of the touched
+    # blocks (moved 1 cm or more), only episode 3's (pushed to +y, away) met the gripper on the goal's side
+    assert out["touched"].tolist() == [True, True, False, True, True]
+    assert [b for b, t in zip(out["contact_behind"].tolist(), out["touched"].tolist()) if t] == [True, True, False, True]
     summary = summarise(out)
     assert [summary[c] for c in CLASSES] == [0.2] * 5 and summary["episodes"] == 5.0
     # closest distances of the four failures: 0.1, 0.2, 0.2, hypot(0.03, 0.1); torch's median is the lower middle
     assert summary["failed_closest_distance_median"] == pytest.approx(math.hypot(0.03, 0.1), abs=1e-6)
     assert summary["failed_miss_left_share"] == 0.5  # of the failures > 1 cm off the line: episodes 1 and 4
+    assert summary["contact_behind_share"] == 0.75  # of the four touched blocks
 
 
 def test_push_failure_rollout_matches_evaluate(final_checkpoint: Path) -> None:
