@@ -9,7 +9,8 @@ For the checkpoint of an EDAIL FetchPush run it prints:
   observation; the block rests on the table at z = 0.425, so a lower mean means blocks knocked off the table);
 * how many of the buffer's pairs have the block below the table (z < 0.4);
 * D (each logit averaged over ``--draws`` (t, eps) draws) on the run's expert subset, on the buffer's
-  off-table and on-table pairs, with the mean largest |normalised feature| of each set;
+  off-table and on-table pairs and on the off-table and on-table pairs of the checkpoint's own policy
+  (``--agent-envs`` envs × 60 steps, frozen normaliser), with the mean largest |normalised feature| of each set;
 
 and the same D columns for every ``--score-with`` checkpoint (e.g. a DRAIL run, whose D never trained on
 exploratory positives), each with its own normaliser statistics. The buffer stores observations normalised with
@@ -81,6 +82,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("checkpoint", type=Path, help="an EDAIL FetchPush checkpoint.pt / final.pt")
     p.add_argument("--score-with", type=Path, nargs="*", default=[], help="other runs' checkpoints whose D to use")
     p.add_argument("--draws", type=int, default=8, help="(t, eps) draws averaged per logit")
+    p.add_argument("--agent-envs", type=int, default=32,
+                   help="envs x 60 steps of the checkpoint's policy whose pairs D also scores (0: none)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.manual_seed(args.seed)
@@ -104,6 +107,16 @@ def main(argv: list[str] | None = None) -> None:
           f"below the table")
     sets = {"expert subset": (expert["observation"], expert["action"]),
             "buffer off-table": (obs[off], act[off]), "buffer on-table": (obs[~off], act[~off])}
+    if args.agent_envs:
+        from probe_reward_noise import agent_pairs  # here: probe_reward_noise imports this module
+
+        agent_obs, agent_act = agent_pairs(ckpt, args.agent_envs, 60, args.seed + 321)
+        agent_obs = agent_obs * std + loc  # back to raw (an entry clipped at obs_clip comes back at the clip)
+        agent_off = agent_obs[:, BLOCK_Z] < TABLE_Z
+        print(f"  agent pairs {len(agent_obs)}, {int(agent_off.sum())} ({agent_off.float().mean():.0%}) with the "
+              f"block below the table")
+        sets |= {"agent off-table": (agent_obs[agent_off], agent_act[agent_off]),
+                 "agent on-table": (agent_obs[~agent_off], agent_act[~agent_off])}
     for path in [args.checkpoint, *args.score_with]:
         other = ckpt if path == args.checkpoint else load_checkpoint(path)
         other_cfg = Config.from_saved(other["config"])

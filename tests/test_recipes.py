@@ -48,10 +48,11 @@ def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Pa
     for key in ("disc/loss", "disc/tau", "disc/buffer_size", "disc/exploratory_fraction", "reward/mean",
                 "reward/std", "time/fps", "ppo/loss_objective", "disc/accuracy_expert", "disc/expert_obs_absmax"):
         assert key in records[0], key
-    probe = subprocess.run([sys.executable, "recipes/probe_exploratory.py", str(run / "final.pt"), "--draws", "2"],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+    probe = subprocess.run([sys.executable, "recipes/probe_exploratory.py", str(run / "final.pt"), "--draws", "2",
+                            "--agent-envs", "2"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0, probe.stderr[-3000:]
     assert "with the block below the table" in probe.stdout and "expert subset: D 0." in probe.stdout
+    assert "agent pairs 120, " in probe.stdout and "agent on-table: D 0." in probe.stdout
 
 
 @pytest.mark.parametrize("recipe", ["edail_maze2d", "edail_hopper", "edail_walker"])
