@@ -216,6 +216,35 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
     assert torch.allclose(batch["next", "reward"], torch.full_like(batch["next", "reward"], -10.0 + cfg.bias))
 
 
+def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> None:
+    """``explore_support_margin > 0``: ``imitation_update`` gives the split the expert batch's box in the batch's
+    normalised units. With every expert state equal to the batch's first state and D saying "exploratory" to
+    all, exactly the pairs within the margin of that state in every entry are selected."""
+    import torch
+    from edail_common.loop import build_components, env_vecnorm, imitation_update, make_train_env
+
+    cfg = smoke(tmp_path, explore_support_margin=0.5, reward_norm=False)
+    env = make_train_env(cfg.task, 2, 0)
+    try:
+        comps = build_components(cfg, 16, 3, env.action_spec)
+        with torch.no_grad():
+            batch = env.rollout(16, comps.actor, break_when_any_done=False)
+        vecnorm = env_vecnorm(env)
+        loc, scale = (t["observation"] for t in vecnorm._get_loc_scale())
+        first = batch["observation"][0, 0]
+        expert = TensorDict(observation=(first * scale + loc).expand(64, 16).clone(), action=torch.zeros(64, 3),
+                            batch_size=[64])
+        comps.disc = lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), 10.0))
+        imitation_update(cfg, comps, batch, expert, vecnorm)
+    finally:
+        env.close()
+    inside = ((batch["observation"] - first).abs() <= 0.5 + 1e-4).all(-1, keepdim=True)
+    assert batch["exploratory"][0, 0].item() and torch.equal(batch["exploratory"], inside)
+    assert 0 < inside.sum() < inside.numel()  # the gate removed some pairs D would have admitted
+    with pytest.raises(ValueError, match="explore_support_margin must be finite and >= 0"):
+        Config(explore_support_margin=-0.5)
+
+
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
                                     "edail-asym-only"])
 def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:

@@ -222,6 +222,36 @@ def test_split_state_dict_round_trip():
     assert len(c) == 0
 
 
+def test_split_support_gate_by_hand():
+    """With ``support_margin``, only pairs inside the expert's per-entry box (widened by the margin) can be
+    exploratory, whatever D says; the box round-trips through ``state_dict``."""
+    split = ExploratorySplit(tau_min=0.5, support_margin=0.5)
+    expert = torch.zeros(3, OBS)
+    expert[:, 0] = torch.tensor([0.0, 1.0, 2.0])  # entry 0 spans [0, 2]; the others are 0
+    split.update_support(expert)
+    batch = batch_with_logits([4.0, 4.0, 4.0, -4.0])  # observation i in every entry
+    batch["observation"][:, 1:] = 0.0
+    batch["observation"][1, 1] = 0.6  # outside the other entries' [-0.5, 0.5]
+    mask = split(batch)["exploratory"].squeeze(-1).tolist()
+    # pair 0: inside; 1: entry 1 outside; 2: entry 0 = 2 inside [−0.5, 2.5]; 3: inside but D < tau
+    assert mask == [True, False, True, False]
+    assert split.contents()["observation"][:, 0].tolist() == [0.0, 2.0]
+    restored = ExploratorySplit(tau_min=0.5, support_margin=0.5)
+    restored.load_state_dict(split.state_dict())
+    assert restored(batch_with_logits([4.0] * 4))["exploratory"].squeeze(-1).tolist() == [True, False, False, False]
+    plain = ExploratorySplit(tau_min=0.5)  # no margin: the paper's split, no box needed
+    assert plain(batch)["exploratory"].squeeze(-1).tolist() == [True, True, True, False]
+
+
+def test_split_support_errors():
+    with pytest.raises(ValueError, match="support_margin must be >= 0 or None, got -1.0"):
+        ExploratorySplit(support_margin=-1.0)
+    with pytest.raises(RuntimeError, match="call update_support\\(expert_observations\\) before splitting"):
+        ExploratorySplit(support_margin=1.0)(batch_with_logits([0.0]))
+    with pytest.raises(RuntimeError, match="this split has no support_margin"):
+        ExploratorySplit().update_support(torch.zeros(2, OBS))
+
+
 def test_split_errors():
     for bad in (0, -1, 2.5):
         with pytest.raises(ValueError, match="capacity must be a positive int"):

@@ -71,6 +71,9 @@ class Config:
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
     explore_capacity: int = _f(4096, "FIFO capacity of the exploratory buffer (reference: 1024)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
+    explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert batch's "
+                                            "per-feature box of normalised observations widened by this "
+                                            "margin (0: off, the paper; docs/concepts.md deviation 20)")
     negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
                                "paper's pi_n, D < tau; it let the exploratory buffer lock onto off-table "
                                "FetchPush states, docs/results.md)", choices=("below_tau", "all"))
@@ -134,6 +137,9 @@ class Config:
             raise ValueError(f"init_noise must be finite and >= 0, got {self.init_noise}")
         if not 0.0 <= self.tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
+        if not (math.isfinite(self.explore_support_margin) and self.explore_support_margin >= 0.0):
+            raise ValueError(f"explore_support_margin must be finite and >= 0 (0: off), got "
+                             f"{self.explore_support_margin}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
                      "disc_batch_size", "disc_epochs", "disc_num_samples", "reward_draws", "disc_min_steps",
                      "explore_capacity", "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads",

@@ -165,7 +165,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
     disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
-    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min)
+    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
+                             support_margin=cfg.explore_support_margin or None)
     reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
                               gamma=cfg.gamma)
     ppo = build_ppo(cfg, actor, critic)
@@ -187,6 +188,9 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     with torch.no_grad():
         comps.disc(batch)
         if cfg.exploratory:
+            if comps.split.support_margin is not None:  # the expert's box, in this batch's normalised units
+                comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
+                                                                 clip=cfg.obs_clip or None)[OBS])
             comps.split(batch)
         if comps.scorer is not comps.disc:
             comps.scorer(batch)

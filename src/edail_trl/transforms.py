@@ -239,6 +239,12 @@ class ExploratorySplit(Transform):
     ``state_dict`` holds ``tau`` and the buffer (contents and write cursor), so a checkpoint restores the
     exploratory set exactly.
 
+    ``support_margin`` (an option the paper lacks; default None, off): a pair is exploratory only if every
+    entry of its ``support_key`` lies within the box of the reference observations given to
+    :meth:`update_support` (the expert's, in the batch's units), widened by ``support_margin`` on each side.
+    Outside the expert data, D's score is an extrapolation, and a pair admitted there is then trained as a
+    positive, which raises D there further (docs/concepts.md, deviation 20).
+
     Keyword Args:
         tau_min: lower bound of ``tau``, in ``[0, 1]``. Default 0.9 (reference).
         capacity: FIFO size. Default 4096 (the reference uses 1024, with a ``#4096`` comment).
@@ -248,6 +254,9 @@ class ExploratorySplit(Transform):
         pair_keys: keys stored in the buffer. Default: the discriminator's ``in_keys``, else
             ``["observation", "action"]``.
         device: storage device of the buffer. Default ``"auto"`` (the device of the first pairs stored).
+        support_margin: widening of the support box, in the observation's units; None (default) disables the
+            support test.
+        support_key: the entry tested against the support box. Default ``"observation"``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -260,15 +269,22 @@ class ExploratorySplit(Transform):
         (2, tensor([1., 2.]))
         >>> split.update_tau(0.95), split.sample(4)["observation"].shape
         (0.95, torch.Size([4, 1]))
+        >>> gated = ExploratorySplit(tau_min=0.5, support_margin=0.5)
+        >>> gated.update_support(torch.tensor([[0.0], [1.0]]))   # expert observations span [0, 1]
+        >>> gated(batch)["exploratory"].squeeze(-1)               # observation 2.0 lies outside [-0.5, 1.5]
+        tensor([False,  True, False])
     """
 
     def __init__(
         self, *, tau_min: float = 0.9, capacity: int = 4096, discriminator: TensorDictModuleBase | None = None,
         logit_key: NestedKey = "disc_logit", mask_key: NestedKey = "exploratory",
         pair_keys: list[NestedKey] | None = None, device: torch.device | str = "auto",
+        support_margin: float | None = None, support_key: NestedKey = "observation",
     ) -> None:
         if not 0.0 <= tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {tau_min}.")
+        if support_margin is not None and not support_margin >= 0.0:
+            raise ValueError(f"support_margin must be >= 0 or None, got {support_margin}.")
         if not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive int, got {capacity!r}.")
         super().__init__(in_keys=[logit_key], out_keys=[mask_key])
@@ -279,6 +295,8 @@ class ExploratorySplit(Transform):
         self.pair_keys = list(pair_keys)
         self.register_buffer("_tau", torch.tensor(float(tau_min), dtype=torch.float64))
         self._buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device))
+        self.support_margin, self.support_key = support_margin, support_key
+        self._support: tuple[torch.Tensor, torch.Tensor] | None = None  # (low, high), set by update_support
 
     @property
     def tau(self) -> float:
@@ -289,6 +307,25 @@ class ExploratorySplit(Transform):
         """Sets ``tau = clip(mean_expert_d, tau_min, 1)`` (Eq. 4) and returns it."""
         self._tau.fill_(exploratory_threshold(mean_expert_d, self.tau_min))
         return self.tau
+
+    def update_support(self, observation: torch.Tensor) -> None:
+        """Sets the support box to the per-entry min and max of ``observation`` ``[..., F]`` (the expert's, in
+        the units of the batches to split: call it again whenever a normaliser changes those units), widened
+        by ``support_margin``. Without ``support_margin`` it raises."""
+        if self.support_margin is None:
+            raise RuntimeError("ExploratorySplit.update_support: this split has no support_margin.")
+        flat = observation.detach().reshape(-1, observation.shape[-1])
+        self._support = (flat.amin(0) - self.support_margin, flat.amax(0) + self.support_margin)
+
+    def _in_support(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        if self.support_margin is None:
+            return None
+        if self._support is None:
+            raise RuntimeError("ExploratorySplit: call update_support(expert_observations) before splitting "
+                               "(support_margin is set).")
+        obs = tensordict.get(self.support_key)
+        low, high = (t.to(obs.device) for t in self._support)
+        return ((obs >= low) & (obs <= high)).all(dim=-1, keepdim=True)
 
     @property
     def buffer(self) -> TensorDictReplayBuffer:
@@ -341,6 +378,9 @@ class ExploratorySplit(Transform):
     def _mask(self, tensordict: TensorDictBase) -> torch.Tensor:
         logit = _get_logit(tensordict, self.logit_key, self.discriminator, type(self).__name__)
         mask = exploratory_mask(logit, self._tau.to(logit.device))
+        inside = self._in_support(tensordict)
+        if inside is not None:
+            mask = mask & inside.reshape(mask.shape)
         self._push(tensordict, mask)
         return mask
 
@@ -359,10 +399,14 @@ class ExploratorySplit(Transform):
         return reward_spec
 
     def get_extra_state(self) -> dict:
-        return {"buffer": self._buffer.state_dict()}
+        state = {"buffer": self._buffer.state_dict()}
+        if self._support is not None:
+            state["support"] = self._support
+        return state
 
     def set_extra_state(self, state: dict) -> None:
         self._buffer.load_state_dict(state["buffer"])
+        self._support = state.get("support")
         storage = self._buffer.storage
         if getattr(storage, "device", None) == "auto" and getattr(storage, "initialized", False):
             # a lazily-placed storage restored with contents keeps the placeholder "auto": pin it to the
