@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> dict:
     ckpt = load_checkpoint(args.checkpoint)
     cfg = Config.from_saved(ckpt["config"])
     if METHODS[cfg.method].discriminator != "diffusion":
-        raise SystemExit(f"probe_action_sensitivity: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
+        raise SystemExit("probe_action_sensitivity: needs a diffusion-classifier run (drail/edail), "
+                         f"got {cfg.method!r}")
     if args.push_phase and cfg.task != "fetchpush":
         raise SystemExit(f"probe_action_sensitivity: --push-phase reads FetchPush states, got task {cfg.task!r}")
     obs, act = agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)

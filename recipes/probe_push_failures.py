@@ -82,7 +82,8 @@ def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor
     gripper_from_block = -raw[torch.arange(len(raw)), first, REL][:, :2]
     return {"label": label, "final_distance": final, "closest_distance": dist.min(dim=1).values,
             "closest_gripper": raw[..., REL].norm(dim=-1).min(dim=1).values, "lateral_miss": lateral,
-            "miss_left": left, "touched": shifted.any(dim=1), "contact_behind": (gripper_from_block * -axis).sum(-1) > 0}
+            "miss_left": left, "touched": shifted.any(dim=1),
+            "contact_behind": (gripper_from_block * -axis).sum(-1) > 0}
 
 
 def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
@@ -124,7 +125,8 @@ def summarise(out: dict[str, torch.Tensor]) -> dict[str, float]:
     for key in ("final_distance", "closest_distance", "closest_gripper", "lateral_miss"):
         result[f"failed_{key}_median"] = out[key][failed].median().item() if failed.any() else float("nan")
     touched = out["touched"]
-    result["contact_behind_share"] = out["contact_behind"][touched].float().mean().item() if touched.any() else float("nan")
+    result["contact_behind_share"] = (out["contact_behind"][touched].float().mean().item() if touched.any()
+                                      else float("nan"))
     aside = failed & (out["lateral_miss"] > 0.01)  # failures whose block left the line by more than 1 cm
     result["failed_miss_left_share"] = out["miss_left"][aside].float().mean().item() if aside.any() else float("nan")
     return {**result, "episodes": float(n)}

@@ -71,7 +71,7 @@ class Config:
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
     explore_capacity: int = _f(4096, "FIFO capacity of the exploratory buffer (reference: 1024)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
-    explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert batch's "
+    explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
                                             "per-feature box of normalised observations widened by this "
                                             "margin (0: off, the paper; docs/concepts.md deviation 20)")
     negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
@@ -169,9 +169,10 @@ class Config:
         return self.run_name or f"{self.method}_{self.task}_{self.demo_fraction:g}_s{self.seed}"
 
 
-# Presets are override dicts applied on top of a recipe's config.
 # Defaults that changed after runs were saved without the field: the value those runs used.
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0}  # EMA, no clip (until session 9)
+
+# Presets are override dicts applied on top of a recipe's config.
 
 PRESETS: dict[str, dict[str, Any]] = {
     # One iteration of every phase, in well under a minute on 2 CPU cores.

@@ -188,7 +188,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     with torch.no_grad():
         comps.disc(batch)
         if cfg.exploratory:
-            if comps.split.support_margin is not None:  # the expert's box, in this batch's normalised units
+            if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
                 comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
                                                                  clip=cfg.obs_clip or None)[OBS])
             comps.split(batch)
@@ -207,8 +207,8 @@ def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float
                    obs_clip: float = 10.0, env_options: dict[str, Any] | None = None) -> TransformedEnv:
     """A training (or evaluation) env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for
     all envs, decay ``obs_norm_decay``; 1.0 is count-based), then a ``ClipTransform`` to ``±obs_clip`` when
-    ``obs_clip > 0``. The defaults are the reference's VecNormalize: count-based, clip 10. :func:`env_vecnorm` finds the
-    normaliser again.
+    ``obs_clip > 0``. The defaults are the reference's VecNormalize: count-based, clip 10.
+    :func:`env_vecnorm` finds the normaliser again.
 
     ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
     build their env with this module-level function, so every worker updates the same statistics).
