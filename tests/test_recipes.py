@@ -193,19 +193,29 @@ def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
     assert "eval/success_rate" in train(smoke(tmp_path, reward_draws=3))
 
 
+def components_and_rollout(cfg: Config):
+    """A 2-env training env of ``cfg``'s task (the caller closes it), the recipe's components and a 16-step
+    rollout of its untrained actor."""
+    import torch
+    from edail_common.loop import build_components, make_train_env
+
+    env = make_train_env(cfg.task, 2, 0)
+    comps = build_components(cfg, 16, 3, env.action_spec)
+    with torch.no_grad():
+        batch = env.rollout(16, comps.actor, break_when_any_done=False)
+    return env, comps, batch
+
+
 def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> None:
     """In ``imitation_update`` the exploratory split scores with ``comps.disc`` (one draw, the reference's
     selection) and the reward with ``comps.scorer``: here disc says logit +10 (every pair >= tau) and the scorer
     -10, so every pair is exploratory and the raw reward is -10 + b."""
     import torch
-    from edail_common.loop import build_components, env_vecnorm, imitation_update, make_train_env
+    from edail_common.loop import env_vecnorm, imitation_update
 
     cfg = smoke(tmp_path, reward_draws=4, reward_norm=False)
-    env = make_train_env(cfg.task, 2, 0)
+    env, comps, batch = components_and_rollout(cfg)
     try:
-        comps = build_components(cfg, 16, 3, env.action_spec)
-        with torch.no_grad():
-            batch = env.rollout(16, comps.actor, break_when_any_done=False)
         expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
         constant = lambda value: lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), value))  # noqa: E731
         comps.disc, comps.scorer = constant(10.0), constant(-10.0)  # the loss keeps the real discriminator
@@ -217,18 +227,15 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
 
 
 def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> None:
-    """``explore_support_margin > 0``: ``imitation_update`` gives the split the expert batch's box in the batch's
+    """``explore_support_margin > 0``: ``imitation_update`` gives the split the expert set's box in the batch's
     normalised units. With every expert state equal to the batch's first state and D saying "exploratory" to
     all, exactly the pairs within the margin of that state in every entry are selected."""
     import torch
-    from edail_common.loop import build_components, env_vecnorm, imitation_update, make_train_env
+    from edail_common.loop import env_vecnorm, imitation_update
 
     cfg = smoke(tmp_path, explore_support_margin=0.5, reward_norm=False)
-    env = make_train_env(cfg.task, 2, 0)
+    env, comps, batch = components_and_rollout(cfg)
     try:
-        comps = build_components(cfg, 16, 3, env.action_spec)
-        with torch.no_grad():
-            batch = env.rollout(16, comps.actor, break_when_any_done=False)
         vecnorm = env_vecnorm(env)
         loc, scale = (t["observation"] for t in vecnorm._get_loc_scale())
         first = batch["observation"][0, 0]
