@@ -34,27 +34,34 @@ from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
+from edail_trl.discriminators import normalize_observation  # noqa: E402
 from edail_trl.normalization import StableVecNorm  # noqa: E402
 
 BLOCK_Z, TABLE_Z = 5, 0.4  # observation entry of the block's height; below this the block is off the table
 
 
-def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """(loc, scale) of the observation, as the run's ``StableVecNorm`` computes them from its checkpointed state."""
+def _vecnorm(ckpt: dict) -> StableVecNorm:
+    """The run's ``StableVecNorm`` with its checkpointed state."""
     cfg = Config.from_saved(ckpt["config"])
     vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
     with warnings.catch_warnings():  # "not initialized and not shared": only matters for collector workers
         warnings.simplefilter("ignore", UserWarning)
         vecnorm.load_state_dict(ckpt["vecnorm"])
+    return vecnorm
+
+
+def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """(loc, scale) of the observation, as the run's ``StableVecNorm`` computes them from its checkpointed state."""
+    vecnorm = _vecnorm(ckpt)
     return vecnorm.loc["observation"], vecnorm.scale["observation"]
 
 
 def normalise(obs: torch.Tensor, ckpt: dict) -> torch.Tensor:
-    """Raw observations as the run's policy and D saw them: the checkpoint's statistics, then its ``obs_clip``."""
-    loc, scale = normaliser(ckpt)
+    """Raw observations as the run's policy and D saw them: the checkpoint's statistics, then its ``obs_clip``
+    (``normalize_observation``, as the loop normalises its expert batches)."""
     clip = Config.from_saved(ckpt["config"]).obs_clip
-    z = (obs - loc) / scale
-    return z.clamp(-clip, clip) if clip else z
+    td = TensorDict(observation=obs, batch_size=obs.shape[:-1])
+    return normalize_observation(td, _vecnorm(ckpt), clip=clip or None)["observation"]
 
 
 def buffer_pairs(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:

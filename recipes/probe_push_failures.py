@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from edail_common.config import Config  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 from evaluate import frozen_policy_env  # noqa: E402
+from probe_exploratory import TABLE_Z  # noqa: E402  the block rests at z = 0.425; below 0.40 it left the table
 
-TABLE_DROP_Z = 0.40  # the block rests at z = 0.425 on the table; below 0.40 it has left it
 GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  # the 16-d DRAIL observation
 CLASSES = ("success", "fell", "untouched", "away", "short")
 
@@ -60,7 +60,7 @@ def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor
     dist = (block_xy - goal[:, None]).norm(dim=-1)
     final = dist[:, -1]
     moved = (block_xy[:, -1] - block0).norm(dim=-1)
-    fell = raw[:, -1, BLOCK][:, 2] < TABLE_DROP_Z
+    fell = raw[:, -1, BLOCK][:, 2] < TABLE_Z
     label = torch.full_like(final, CLASSES.index("short"), dtype=torch.long)
     label[final >= start] = CLASSES.index("away")
     label[moved < 0.01] = CLASSES.index("untouched")

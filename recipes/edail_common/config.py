@@ -173,7 +173,6 @@ class Config:
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0}  # EMA, no clip (until session 9)
 
 # Presets are override dicts applied on top of a recipe's config.
-
 PRESETS: dict[str, dict[str, Any]] = {
     # One iteration of every phase, in well under a minute on 2 CPU cores.
     "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
