@@ -30,11 +30,11 @@ from pathlib import Path
 
 import torch
 from torchrl.envs import RenameTransform
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config  # noqa: E402
+from edail_common.evaluation import first_episodes  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 from evaluate import frozen_policy_env  # noqa: E402
 from probe_exploratory import TABLE_Z  # noqa: E402  the block rests at z = 0.425; below 0.40 it left the table
@@ -97,21 +97,17 @@ def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
     try:
         # a copy of the observation before the normaliser sees it (the env's first transform)
         env.insert_transform(0, RenameTransform(["observation"], ["raw_observation"], create_copy=True))
-        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        with torch.no_grad(), torch.random.fork_rng(), set_exploration_type(mode):
+        with torch.random.fork_rng():
             torch.manual_seed(seed)  # as recipes/evaluate.py: the same episodes, the same action noise
-            td = env.reset()
-            states, success = [td["raw_observation"]], torch.zeros(episodes, dtype=torch.bool)
+            states, success = [], torch.zeros(episodes, dtype=torch.bool)
             finished = torch.zeros(episodes, dtype=torch.bool)
-            while not finished.all():
-                td, td_next = env.step_and_maybe_reset(actor(td))
-                nxt = td["next"]
+            for td, new in first_episodes(actor, env, deterministic=deterministic):
+                if not states:
+                    states.append(td["raw_observation"])  # the reset state
                 # a finished episode's row keeps repeating its final state
-                states.append(torch.where(finished[:, None], states[-1], nxt["raw_observation"]))
-                new = nxt["done"].reshape(episodes) & ~finished
-                success[new] = nxt["success"].reshape(episodes)[new]
+                states.append(torch.where(finished[:, None], states[-1], td["next", "raw_observation"]))
+                success[new] = td["next", "success"].reshape(episodes)[new]
                 finished |= new
-                td = td_next
     finally:
         env.close()
     raw = torch.stack(states, dim=1)

@@ -3,10 +3,13 @@ from __future__ import annotations
 import doctest
 import importlib
 import math
+import pkgutil
 
 import pytest
 import torch
 from torch import nn
+
+import edail_trl
 
 from edail_trl.diffusion import (
     cosine_alpha_bar, denoising_loss, linear_alpha_bar, q_sample, sample_timesteps,
@@ -15,14 +18,18 @@ from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser, sinu
 
 torch.set_num_threads(1)
 
-CORE_MODULES = ["nets", "diffusion", "discriminators", "rewards", "transforms", "objectives", "normalization"]
+# every module of the library, so that a new module's examples are run too; the core ones must have examples
+ALL_MODULES = sorted(m.name for m in pkgutil.walk_packages(edail_trl.__path__, "edail_trl."))
+CORE_MODULES = ["nets", "diffusion", "discriminators", "rewards", "transforms", "objectives", "normalization",
+                "bc", "ppo", "policies", "data"]
 
 
-@pytest.mark.parametrize("name", CORE_MODULES)
+@pytest.mark.parametrize("name", ALL_MODULES)
 def test_docstring_examples_run(name):
-    module = importlib.import_module(f"edail_trl.{name}")
+    module = importlib.import_module(name)
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
+    assert result.failed == 0
+    assert result.attempted > 0 or name.removeprefix("edail_trl.") not in CORE_MODULES
 
 
 # ---- nets -------------------------------------------------------------------------------------------------

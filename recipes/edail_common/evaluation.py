@@ -1,41 +1,55 @@
 """Evaluation on separate envs: the first episode of each env, with the training normaliser frozen."""
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 
-@torch.no_grad()
+def first_episodes(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
+                   max_steps: int = 2000) -> Iterator[tuple[TensorDictBase, torch.Tensor]]:
+    """Step every env of the (batched) ``env`` from a reset until each has ended its first episode.
+
+    Yields, per step, the step's tensordict (the state acted in at its root, the outcome under ``"next"``) and
+    a bool mask ``[n]`` of the envs whose first episode ends at this step. Envs that have already finished keep
+    stepping (a batched env steps all its members) until the last one is done or ``max_steps`` is reached.
+    Actions are the policy's samples, or its mean with ``deterministic``.
+    """
+    n = max(1, env.batch_size.numel())
+    finished = torch.zeros(n, dtype=torch.bool)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with torch.no_grad():
+        td = env.reset()
+        for _ in range(max_steps):
+            with set_exploration_type(mode):
+                td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            new = td["next", "done"].reshape(n) & ~finished
+            yield td, new
+            finished |= new
+            if finished.all():
+                return
+            td = td_next
+
+
 def evaluate(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
              max_steps: int = 2000) -> dict[str, float]:
-    """Run every env of the (batched) ``env`` to the end of its first episode.
+    """Run every env of the (batched) ``env`` to the end of its first episode (:func:`first_episodes`).
 
     Returns ``success_rate`` (the ``("next","success")`` flag at the episode's last step), ``return`` (the env
     reward summed by ``RewardSum``) and ``episode_length``, each averaged over ``env.batch_size`` episodes.
     """
     n = max(1, env.batch_size.numel())
-    finished = torch.zeros(n, dtype=torch.bool)
-    success = torch.zeros(n)
-    returns = torch.zeros(n)
-    lengths = torch.zeros(n)
-    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-    td = env.reset()
-    with set_exploration_type(mode):
-        for _ in range(max_steps):
-            td = policy(td)
-            td, td_next = env.step_and_maybe_reset(td)
+    success, returns, lengths = torch.zeros(n), torch.zeros(n), torch.zeros(n)
+    for td, new in first_episodes(policy, env, deterministic=deterministic, max_steps=max_steps):
+        if new.any():
             nxt = td["next"]
-            done = nxt["done"].reshape(n)
-            new = done & ~finished
-            if new.any():
-                success[new] = nxt["success"].reshape(n)[new].float()
-                returns[new] = nxt["episode_reward"].reshape(n)[new]
-                lengths[new] = nxt["step_count"].reshape(n)[new].float()
-                finished |= new
-            if finished.all():
-                break
-            td = td_next
+            success[new] = nxt["success"].reshape(n)[new].float()
+            returns[new] = nxt["episode_reward"].reshape(n)[new]
+            lengths[new] = nxt["step_count"].reshape(n)[new].float()
     return {"success_rate": success.mean().item(), "return": returns.mean().item(),
             "episode_length": lengths.mean().item()}

@@ -33,7 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs import ObservationNorm
@@ -66,6 +65,7 @@ class BCLoss(LossModule):
     std of the distribution).
 
     Examples:
+        >>> import torch
         >>> from tensordict import TensorDict
         >>> from edail_trl.policies import make_actor_critic
         >>> actor, _ = make_actor_critic(3, 2, hidden=8)
@@ -139,6 +139,7 @@ def demo_observation_norm(
     (``std`` is clamped at ``eps``: constant dimensions map to 0, not NaN).
 
     Examples:
+        >>> import torch
         >>> from tensordict import TensorDict
         >>> demos = TensorDict(observation=torch.tensor([[0.0, 5.0], [2.0, 5.0]]), batch_size=[2])
         >>> demo_observation_norm(demos)(demos.clone())["observation"]

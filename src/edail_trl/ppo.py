@@ -46,8 +46,8 @@ Example (Pendulum, 256 frames):
     ...                             auto_register_policy_transforms=False)))
     >>> ppo = PPOUpdater(actor, critic, epochs=2, num_minibatches=4, total_updates=10)
     >>> metrics = ppo.update(batch)
-    >>> sorted(metrics)[:3]
-    ['clip_fraction', 'entropy', 'explained_variance']
+    >>> {"clip_fraction", "entropy", "explained_variance"} <= set(metrics)
+    True
 """
 
 from __future__ import annotations
