@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from edail_common.config import Config  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normaliser  # noqa: E402
+from probe_exploratory import denormalise  # noqa: E402
 from probe_reward_noise import agent_pairs, draw_logits  # noqa: E402
 
 
@@ -76,8 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not 0 <= args.dim < act.shape[-1]:
         raise SystemExit(f"probe_action_sensitivity: --dim must be in [0, {act.shape[-1]}), got {args.dim}")
     if args.push_phase:
-        loc, scale = normaliser(ckpt)
-        keep = push_phase(obs * scale + loc)  # an entry clipped at obs_clip maps back to the clip's edge
+        keep = push_phase(denormalise(obs, ckpt))
         obs, act = obs[keep], act[keep]
     disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
     disc.load_state_dict(ckpt["disc"])

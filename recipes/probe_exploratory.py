@@ -64,6 +64,13 @@ def normalise(obs: torch.Tensor, ckpt: dict) -> torch.Tensor:
     return normalize_observation(td, _vecnorm(ckpt), clip=clip or None)["observation"]
 
 
+def denormalise(z: torch.Tensor, ckpt: dict) -> torch.Tensor:
+    """Normalised observations back to raw ones with the checkpoint's statistics (an entry clipped at
+    ``obs_clip`` comes back at the clip's edge, not at its raw value)."""
+    loc, scale = normaliser(ckpt)
+    return z * scale + loc
+
+
 def buffer_pairs(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """(observation, action) of the checkpoint's exploratory buffer, as stored (observations normalised with the
     statistics in force when each pair was selected); empty ``[0, ...]`` tensors when nothing was selected."""
@@ -100,12 +107,12 @@ def main(argv: list[str] | None = None) -> None:
     if cfg.task != "fetchpush":
         raise SystemExit(f"probe_exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
                          f"got task {cfg.task!r}")
-    loc, std = normaliser(ckpt)
+    loc, _ = normaliser(ckpt)
     obs, act = buffer_pairs(ckpt)
     n = obs.shape[0]
     expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
     if n:
-        obs = obs * std + loc
+        obs = denormalise(obs, ckpt)
     else:  # nothing selected yet (e.g. a smoke run)
         obs, act = expert["observation"][:0], expert["action"][:0]
     off = obs[:, BLOCK_Z] < TABLE_Z
@@ -118,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
         from probe_reward_noise import agent_pairs  # here: probe_reward_noise imports this module
 
         agent_obs, agent_act = agent_pairs(ckpt, args.agent_envs, 60, args.seed + 321)
-        agent_obs = agent_obs * std + loc  # back to raw (an entry clipped at obs_clip comes back at the clip)
+        agent_obs = denormalise(agent_obs, ckpt)
         agent_off = agent_obs[:, BLOCK_Z] < TABLE_Z
         print(f"  agent pairs {len(agent_obs)}, {int(agent_off.sum())} ({agent_off.float().mean():.0%}) with the "
               f"block below the table")

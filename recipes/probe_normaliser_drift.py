@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from edail_common.config import Config  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normaliser  # noqa: E402
+from probe_exploratory import normalise, normaliser  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
@@ -48,9 +48,7 @@ def drift(first: dict, second: dict, draws: int = 16, seed: int = 0) -> dict[str
     (loc_a, scale_a), (loc_b, scale_b) = normaliser(first), normaliser(second)
     if loc_a.shape != loc_b.shape:
         raise ValueError(f"observation sizes differ: {loc_a.shape[-1]} and {loc_b.shape[-1]}; same run needed")
-    norm_a, norm_b = (obs - loc_a) / scale_a, (obs - loc_b) / scale_b
-    if cfg.obs_clip:
-        norm_a, norm_b = norm_a.clamp(-cfg.obs_clip, cfg.obs_clip), norm_b.clamp(-cfg.obs_clip, cfg.obs_clip)
+    norm_a, norm_b = normalise(obs, first), normalise(obs, second)  # each with its statistics, then its clip
     actor, _ = make_actor_critic(obs.shape[-1], act.shape[-1], hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init)
     actor.load_state_dict(first["actor"])
     net = actor.module[0].module  # obs -> (loc, scale)

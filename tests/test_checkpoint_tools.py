@@ -20,7 +20,7 @@ from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
 from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
 from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
-from probe_exploratory import normalise, normaliser  # noqa: E402
+from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
 
@@ -158,6 +158,9 @@ def test_probes_normalise_expert_states_as_the_run_did(final_checkpoint: Path) -
     z = normalise(raw, ckpt)
     assert torch.allclose(z[0], torch.full((16,), 0.5), atol=1e-4)
     assert torch.equal(z[1], torch.full((16,), 10.0)) and torch.equal(z[2], torch.full((16,), -10.0))
+    back = denormalise(z, ckpt)  # raw again, except that a clipped entry comes back at the clip's edge
+    assert torch.allclose(back[0], raw[0], rtol=1e-5, atol=1e-5)
+    assert torch.allclose(back[1], loc + 10 * scale) and torch.allclose(back[2], loc - 10 * scale)
     unclipped = {**ckpt, "config": {**ckpt["config"], "obs_clip": 0.0}}
     assert normalise(raw, unclipped)[1].min() > 1e5
 
