@@ -1,7 +1,7 @@
 """Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
 recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
-recipes/probe_push_failures.py (how FetchPush episodes fail) and recipes/probe_action_sensitivity.py (how
-sharply D scores an action change)."""
+recipes/probe_push_failures.py (how FetchPush episodes fail), recipes/probe_action_sensitivity.py (how
+sharply D scores an action change) and recipes/probe_support.py (what the support gate would refuse)."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -23,6 +24,10 @@ from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
 from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
+from probe_support import probe as probe_support  # noqa: E402
+from probe_support import support_excess  # noqa: E402
+
+from edail_trl.transforms import ExploratorySplit  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -196,3 +201,26 @@ def test_action_sensitivity_runs_on_a_checkpoint(final_checkpoint: Path) -> None
     assert out["pairs"] == 10 and set(out["mean_logit"]) == {"+0", "+0.5"} and out["one_draw_noise"] > 0
     with pytest.raises(SystemExit, match="--dim must be in \\[0, 3\\), got 3"):
         action_sensitivity([str(final_checkpoint), "--envs", "1", "--steps", "2", "--dim", "3"])
+
+
+def test_support_excess_is_the_margin_the_library_gate_needs() -> None:
+    """A pair passes ExploratorySplit(support_margin=m) exactly when probe_support's largest excess is <= m."""
+    torch.manual_seed(0)
+    expert, obs = torch.randn(50, 4), 2 * torch.randn(200, 4)
+    largest = support_excess(obs, expert).amax(-1)
+    for m in (0.0, 0.5, 1.5):
+        split = ExploratorySplit(tau_min=0.0, support_margin=m)
+        split.update_support(expert)
+        batch = TensorDict(disc_logit=torch.full((200, 1), 5.0), observation=obs, action=torch.zeros(200, 1),
+                           batch_size=[200])
+        assert torch.equal(split(batch)["exploratory"].squeeze(-1), largest <= m)
+    assert 0 < (largest <= 0.5).sum() < 200  # the margins above split the pairs: the test has bite
+
+
+def test_probe_support_reports_admitted_shares(final_checkpoint: Path) -> None:
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    out = probe_support(ckpt, envs=2, margins=[1.0, 100.0])
+    assert out["pairs"] == 120 and out["tau"] == 0.9 and out["pairs_admitted"]["100.0"] == 1.0
+    assert 0.0 <= out["pairs_admitted"]["1.0"] <= 1.0 and len(out["entries_most_outside_1.0"]) == 4
+    with pytest.raises(ValueError, match="needs a diffusion-classifier run .* got 'gail'"):
+        probe_support({**ckpt, "config": {**ckpt["config"], "method": "gail"}}, envs=1, margins=[1.0])
