@@ -124,6 +124,21 @@ def test_default_normaliser_is_the_references_vecnormalize() -> None:
         env.close()
 
 
+def test_default_exploratory_capacity_is_the_references() -> None:
+    """The buffer holds the reference's 1024 pairs, in the Config, in the library's default and in the split
+    the loop builds; a saved config keeps the capacity it ran with."""
+    from edail_common.loop import build_components
+    from torchrl.data import Bounded
+
+    from edail_trl.transforms import ExploratorySplit
+
+    assert Config().explore_capacity == 1024 == ExploratorySplit().capacity
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    assert build_components(Config(task="maze2d"), obs_dim=6, act_dim=2, action_spec=spec).split.capacity == 1024
+    saved = dataclasses.asdict(Config(task="maze2d", explore_capacity=4096))
+    assert Config.from_saved(saved).explore_capacity == 4096
+
+
 def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     """``obs_norm_decay=1`` is count-based (every frame weighs the same); ``obs_clip`` clips the env's
     normalised observations and the expert batches alike."""

@@ -69,7 +69,8 @@ class Config:
     # --- EDAIL -------------------------------------------------------------------------------------------
     bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
-    explore_capacity: int = _f(4096, "FIFO capacity of the exploratory buffer (reference: 1024)")
+    explore_capacity: int = _f(1024, "FIFO capacity of the exploratory buffer (reference: 1024; 4096 "
+                                           "before session 10, docs/concepts.md deviation 4)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
     explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
                                             "per-feature box of normalised observations widened by this "

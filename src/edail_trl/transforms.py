@@ -247,7 +247,7 @@ class ExploratorySplit(Transform):
 
     Keyword Args:
         tau_min: lower bound of ``tau``, in ``[0, 1]``. Default 0.9 (reference).
-        capacity: FIFO size. Default 4096 (the reference uses 1024, with a ``#4096`` comment).
+        capacity: FIFO size. Default 1024, the reference's (next to a ``#4096`` comment there).
         discriminator: used when the input has no ``logit_key`` entry. Default None.
         logit_key: Default ``"disc_logit"``.
         mask_key: Default ``"exploratory"``.
@@ -276,7 +276,7 @@ class ExploratorySplit(Transform):
     """
 
     def __init__(
-        self, *, tau_min: float = 0.9, capacity: int = 4096, discriminator: TensorDictModuleBase | None = None,
+        self, *, tau_min: float = 0.9, capacity: int = 1024, discriminator: TensorDictModuleBase | None = None,
         logit_key: NestedKey = "disc_logit", mask_key: NestedKey = "exploratory",
         pair_keys: list[NestedKey] | None = None, device: torch.device | str = "auto",
         support_margin: float | None = None, support_key: NestedKey = "observation",
