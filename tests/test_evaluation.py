@@ -42,3 +42,13 @@ def test_first_episodes_stops_at_max_steps() -> None:
     finally:
         env.close()
     assert len(steps) == 3 and not torch.stack([new for _, new in steps]).any()
+
+
+def test_a_caller_that_stops_early_keeps_its_grad_mode() -> None:
+    env = _cartpoles(1)
+    try:
+        steps = first_episodes(RandomPolicy(env.action_spec), env)
+        next(steps)
+        assert torch.is_grad_enabled()  # the iterator holds no no_grad context while suspended
+    finally:
+        env.close()

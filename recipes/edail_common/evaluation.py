@@ -22,18 +22,18 @@ def first_episodes(policy: TensorDictModuleBase, env: EnvBase, *, deterministic:
     n = max(1, env.batch_size.numel())
     finished = torch.zeros(n, dtype=torch.bool)
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    # no context is held across a yield: a caller that stops early is left in its own grad/exploration mode
     with torch.no_grad():
         td = env.reset()
-        for _ in range(max_steps):
-            with set_exploration_type(mode):
-                td = policy(td)
-            td, td_next = env.step_and_maybe_reset(td)
-            new = td["next", "done"].reshape(n) & ~finished
-            yield td, new
-            finished |= new
-            if finished.all():
-                return
-            td = td_next
+    for _ in range(max_steps):
+        with torch.no_grad(), set_exploration_type(mode):
+            td, td_next = env.step_and_maybe_reset(policy(td))
+        new = td["next", "done"].reshape(n) & ~finished
+        yield td, new
+        finished |= new
+        if finished.all():
+            return
+        td = td_next
 
 
 def evaluate(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
