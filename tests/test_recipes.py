@@ -340,3 +340,15 @@ def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
     torch.save({"config": old}, path)
     cfg = parse_args(Config(), ["--resume", str(path), "--seed", "7"])
     assert (cfg.obs_norm_decay, cfg.obs_clip, cfg.seed) == (0.9999, 0.0, 7)
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "recipes").glob("*.py")))
+def test_every_script_prints_its_help(script: str, monkeypatch: pytest.MonkeyPatch,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """``--help`` renders for every script: argparse %-formats help text, so a raw "1 % Push" crashed it."""
+    import runpy
+    monkeypatch.setattr(sys, "argv", [script, "--help"])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(ROOT / "recipes" / script), run_name="__main__")
+    assert exit_info.value.code == 0
+    assert "usage:" in capsys.readouterr().out

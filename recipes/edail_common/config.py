@@ -216,8 +216,10 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
             conv = lambda s: int(float(s))  # noqa: E731  accepts 2e6
         elif kind is float:
             conv = float
+        text = f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})"
+        # argparse %-formats help strings; notes such as "1 % Push" must not reach it raw.
         parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=conv, default=None,
-                            help=f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})")
+                            help=text.replace("%", "%%"))
     args = vars(parser.parse_args(argv))
     preset = args.pop("preset")
     if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
