@@ -8,6 +8,10 @@ periodic evaluations do (``edail_common.evaluation.evaluate``: the first episode
 actions unless ``--deterministic``). It prints one JSON line: ``success_rate`` with its binomial standard
 error, ``return``, ``episode_length``, and the episodes and seed used. A run's own evaluations have 20
 episodes (a standard error of up to 11 points); 200 bring it to 3.5.
+
+Two swaps separate what moved between two checkpoints of one run: ``--normaliser-from OTHER`` evaluates
+with the other checkpoint's observation statistics, ``--action-std-from OTHER`` with its action std (the
+policy's state-independent log-std), each with this checkpoint's weights otherwise.
 """
 from __future__ import annotations
 
@@ -30,18 +34,26 @@ from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl.policies import make_actor_critic  # noqa: E402
 
+LOG_STD = "module.0.module.log_std"  # the actor's state-independent log-std in its state_dict
+
 
 def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic: bool = False,
-                        seed: int = 20_000, normaliser_from: str | Path | None = None) -> dict[str, float]:
+                        seed: int = 20_000, normaliser_from: str | Path | None = None,
+                        action_std_from: str | Path | None = None) -> dict[str, float]:
     """Success rate (± binomial standard error), return and length of ``episodes`` episodes of the
     checkpoint's policy, envs seeded ``seed + k`` and actions drawn from ``torch.manual_seed(seed)``.
 
     ``normaliser_from``: another checkpoint of the same task whose observation statistics replace this
-    one's, to measure how much the policy's behaviour hangs on the statistics it was trained with."""
+    one's, to measure how much the policy's behaviour hangs on the statistics it was trained with.
+    ``action_std_from``: another checkpoint of the same task whose action log-std replaces this one's (the
+    action means stay this checkpoint's), to tell a change of the noise from a change of the means."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     ckpt = _adversarial_checkpoint(path)
     stats = None if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
+    if action_std_from is not None:
+        other = _adversarial_checkpoint(action_std_from)["actor"]
+        ckpt = {**ckpt, "actor": {**ckpt["actor"], LOG_STD: other[LOG_STD]}}
     env, actor = frozen_policy_env(ckpt, episodes, seed, stats=stats)
     try:
         with torch.random.fork_rng():
@@ -92,10 +104,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--seed", type=int, default=20_000, help="env seeds seed + k; the action noise's seed")
     p.add_argument("--normaliser-from", type=Path, default=None,
                    help="use this checkpoint's observation statistics instead of the evaluated one's")
+    p.add_argument("--action-std-from", type=Path, default=None,
+                   help="use this checkpoint's action std (log-std) instead of the evaluated one's")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     result = evaluate_checkpoint(args.checkpoint, args.episodes, deterministic=args.deterministic, seed=args.seed,
-                                 normaliser_from=args.normaliser_from)
+                                 normaliser_from=args.normaliser_from, action_std_from=args.action_std_from)
     print(json.dumps({k: round(v, 4) for k, v in result.items()}))
     return result
 

@@ -224,3 +224,23 @@ def test_probe_support_reports_admitted_shares(final_checkpoint: Path) -> None:
     assert 0.0 <= out["pairs_admitted"]["1.0"] <= 1.0 and len(out["entries_most_outside_1.0"]) == 4
     with pytest.raises(ValueError, match="needs a diffusion-classifier run .* got 'gail'"):
         probe_support({**ckpt, "config": {**ckpt["config"], "method": "gail"}}, envs=1, margins=[1.0])
+
+
+def test_action_std_from_replaces_only_the_log_std(final_checkpoint: Path, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    import evaluate as evaluate_module
+
+    own = evaluate_checkpoint(final_checkpoint, episodes=2, seed=3)
+    assert evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, action_std_from=final_checkpoint) == own
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    ckpt["actor"][evaluate_module.LOG_STD] = torch.full_like(ckpt["actor"][evaluate_module.LOG_STD], -7.0)
+    other = tmp_path / "narrow.pt"
+    torch.save(ckpt, other)
+    seen = []
+    real = evaluate_module.frozen_policy_env
+    monkeypatch.setattr(evaluate_module, "frozen_policy_env",
+                        lambda c, *a, **k: (seen.append(c["actor"]), real(c, *a, **k))[1])
+    evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, action_std_from=other)
+    original = torch.load(final_checkpoint, weights_only=True)["actor"]
+    assert torch.equal(seen[0][evaluate_module.LOG_STD], torch.full_like(original[evaluate_module.LOG_STD], -7.0))
+    assert all(torch.equal(seen[0][k], v) for k, v in original.items() if k != evaluate_module.LOG_STD)
