@@ -236,6 +236,26 @@ def test_success_terminal_bootstrap(bootstrap_success):
     assert PPOUpdater.advantage_at_termination(batch) == pytest.approx(0.25 if bootstrap_success else 0.0)
 
 
+@pytest.mark.parametrize("bootstrap_truncation", [True, False])
+def test_success_bootstrap_switches_between_updates(bootstrap_truncation):
+    """Setting ``bootstrap_success`` on a built updater gives the targets of one built with that value (the
+    batch of ``test_success_terminal_bootstrap``; without truncation bootstrapping the time limit is 1 too)."""
+    flags = lambda *v: torch.tensor(v).view(3, 1, 1)  # noqa: E731
+    batch = lambda: TensorDict({"observation": torch.zeros(3, 1, 1),  # noqa: E731
+                                "next": {"observation": torch.zeros(3, 1, 1), "reward": torch.ones(3, 1, 1),
+                                         "done": flags(True, True, True), "truncated": flags(False, False, True),
+                                         "terminated": flags(True, True, False),
+                                         "success": flags(True, False, False)}}, batch_size=[3, 1])
+    limit = 1.5 if bootstrap_truncation else 1.0
+    ppo = _constant_critic_ppo(bootstrap_success=True, bootstrap_truncation=bootstrap_truncation)
+    assert ppo.compute_advantage(batch())["value_target"].flatten().tolist() == [1.5, 1.0, limit]
+    ppo.bootstrap_success = False
+    assert ppo.bootstrap_success is False
+    assert ppo.compute_advantage(batch())["value_target"].flatten().tolist() == [1.0, 1.0, limit]
+    ppo.bootstrap_success = True
+    assert ppo.compute_advantage(batch())["value_target"].flatten().tolist() == [1.5, 1.0, limit]
+
+
 def test_success_bootstrap_needs_success_key():
     ppo = _constant_critic_ppo(bootstrap_success=True)
     batch = TensorDict({"observation": torch.zeros(1, 1, 1),

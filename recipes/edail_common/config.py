@@ -94,6 +94,8 @@ class Config:
     bootstrap_success: bool = _f(False, "GAE bootstraps from the critic's value at a success that ends the episode "
                                         "(an absorbing state instead of a terminal worth 0; against survival bias, "
                                         "docs/concepts.md)")
+    bootstrap_success_until: int = _f(0, "with bootstrap_success: from this many frames on, successes are true "
+                                         "terminals again, as in the reference (0: never)")
     log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
     # --- BC (method bc: supervised on the demonstrations; the env only evaluates) -----------------------
     bc_steps: int = _f(5000, "Adam steps on the demonstrations")
@@ -130,6 +132,8 @@ class Config:
 
     def validate(self) -> None:
         """Raise ``ValueError`` with a one-line message for out-of-range values."""
+        if self.bootstrap_success_until < 0:
+            raise ValueError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")
         if not math.isfinite(self.bias):
             raise ValueError(f"bias must be finite, got {self.bias}")
         if not 0.0 < self.demo_fraction <= 1.0:

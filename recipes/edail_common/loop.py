@@ -174,6 +174,17 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
 
 
+def bootstraps_success(cfg: Config, frames: int) -> bool:
+    """Whether the PPO update of the batch that brings the run to ``frames`` bootstraps at successes:
+    ``cfg.bootstrap_success`` until ``cfg.bootstrap_success_until`` frames (0: for the whole run).
+
+    >>> bootstraps_success(Config(bootstrap_success=True, bootstrap_success_until=8192), 8192)
+    False
+    """
+    until = cfg.bootstrap_success_until
+    return cfg.bootstrap_success and not (until and frames >= until)
+
+
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
                      vecnorm: VecNormV2) -> tuple[dict[str, float], dict[str, float]]:
     """Steps 2-5 of one iteration on a collected ``batch`` (modified in place: ``disc_logit``, the split's
@@ -421,6 +432,7 @@ def train(cfg: Config) -> dict[str, float]:
             if not all(torch.isfinite(batch[k]).all() for k in (OBS, ACT)):  # before it reaches D, GAE, PPO
                 stop_nonfinite("observation or action collected")
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
+            comps.ppo.bootstrap_success = bootstraps_success(cfg, frames)
             metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm)
             t4 = time.perf_counter()
             bad = [k for k, v in metrics.items() if k.startswith(("disc/loss", "ppo/loss")) and not math.isfinite(v)]

@@ -165,11 +165,7 @@ class PPOUpdater:
             self.gae.set_keys(reward=reward_key)
         # the entry under "next" that stops GAE's bootstrap: ("next", "terminated") by default
         self._terminal_key = "terminated" if bootstrap_truncation else "done"
-        self.bootstrap_success = bool(bootstrap_success)
-        if self.bootstrap_success:
-            self.gae.set_keys(terminated=_UNSUCCESSFUL_TERMINAL)
-        elif not bootstrap_truncation:
-            self.gae.set_keys(terminated=self._terminal_key)
+        self.bootstrap_success = bootstrap_success
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=lr, eps=adam_eps, foreach=True)
         if total_updates is None:
             factor = lambda k: 1.0  # noqa: E731
@@ -186,6 +182,28 @@ class PPOUpdater:
              tk.value]))
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def bootstrap_success(self) -> bool:
+        """Whether a success that ends an episode bootstraps from the critic (see the class docstring).
+
+        Settable between updates, e.g. to return to the reference's true terminals once the critic's values
+        are negative (docs/concepts.md, deviation 17):
+
+        >>> import torch
+        >>> from edail_trl.policies import make_actor_critic
+        >>> actor, critic = make_actor_critic(4, 2, hidden=8)
+        >>> ppo = PPOUpdater(actor, critic, bootstrap_success=True)
+        >>> ppo.bootstrap_success = False
+        >>> ppo.gae.tensor_keys.terminated
+        'terminated'
+        """
+        return self._bootstrap_success
+
+    @bootstrap_success.setter
+    def bootstrap_success(self, value: bool) -> None:
+        self._bootstrap_success = bool(value)
+        self.gae.set_keys(terminated=_UNSUCCESSFUL_TERMINAL if self._bootstrap_success else self._terminal_key)
+
     def parameters(self):
         """Parameters optimised (actor + critic, as seen by the loss)."""
         return self.loss.parameters()
