@@ -374,3 +374,12 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
     assert loop.bootstraps_success is bootstraps_success
     with pytest.raises(ValueError, match="bootstrap_success_until must be >= 0 frames, got -1"):
         Config(bootstrap_success_until=-1)
+
+
+@pytest.mark.parametrize("module", ["config", "loop", "methods"])  # the shared modules that have examples
+def test_recipe_module_examples_run(module: str) -> None:
+    """The docstring examples of the recipes' shared modules run (the library's run in test_nets_diffusion)."""
+    import doctest
+    import importlib
+    result = doctest.testmod(importlib.import_module(f"edail_common.{module}"), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
