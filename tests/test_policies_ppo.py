@@ -218,18 +218,23 @@ def test_advantage_at_termination_hand_computed():
     assert math.isnan(PPOUpdater.advantage_at_termination(batch))
 
 
+def _success_fall_limit_batch() -> TensorDict:
+    """Three 1-step episodes with reward 1: env 0 ends at a success, env 1 at a fall, env 2 at the time limit."""
+    flags = lambda *v: torch.tensor(v).view(3, 1, 1)  # noqa: E731
+    return TensorDict({"observation": torch.zeros(3, 1, 1),
+                       "next": {"observation": torch.zeros(3, 1, 1), "reward": torch.ones(3, 1, 1),
+                                "done": flags(True, True, True), "truncated": flags(False, False, True),
+                                "terminated": flags(True, True, False), "success": flags(True, False, False)}},
+                      batch_size=[3, 1])
+
+
 @pytest.mark.parametrize("bootstrap_success", [False, True])
 def test_success_terminal_bootstrap(bootstrap_success):
-    """Three 1-step episodes, V = 1, gamma 0.5, reward 1: env 0 ends at a success, env 1 at a fall, env 2 at the
-    time limit. A success is worth 0 after it (target 1) unless ``bootstrap_success`` (1 + 0.5 * 1 = 1.5); the
-    fall stays a terminal (1) and the time limit is bootstrapped (1.5) either way."""
+    """:func:`_success_fall_limit_batch`, V = 1, gamma 0.5. A success is worth 0 after it (target 1) unless
+    ``bootstrap_success`` (1 + 0.5 * 1 = 1.5); the fall stays a terminal (1) and the time limit is bootstrapped
+    (1.5) either way."""
     ppo = _constant_critic_ppo(bootstrap_success=bootstrap_success)
-    flags = lambda *v: torch.tensor(v).view(3, 1, 1)  # noqa: E731
-    batch = TensorDict({"observation": torch.zeros(3, 1, 1),
-                        "next": {"observation": torch.zeros(3, 1, 1), "reward": torch.ones(3, 1, 1),
-                                 "done": flags(True, True, True), "truncated": flags(False, False, True),
-                                 "terminated": flags(True, True, False), "success": flags(True, False, False)}},
-                       batch_size=[3, 1])
+    batch = _success_fall_limit_batch()
     targets = ppo.compute_advantage(batch)["value_target"].flatten().tolist()
     assert targets == ([1.5, 1.0, 1.5] if bootstrap_success else [1.0, 1.0, 1.5])
     # advantage_at_termination still averages over both terminals: (0.5 + 0) / 2, or (0 + 0) / 2
@@ -238,14 +243,9 @@ def test_success_terminal_bootstrap(bootstrap_success):
 
 @pytest.mark.parametrize("bootstrap_truncation", [True, False])
 def test_success_bootstrap_switches_between_updates(bootstrap_truncation):
-    """Setting ``bootstrap_success`` on a built updater gives the targets of one built with that value (the
-    batch of ``test_success_terminal_bootstrap``; without truncation bootstrapping the time limit is 1 too)."""
-    flags = lambda *v: torch.tensor(v).view(3, 1, 1)  # noqa: E731
-    batch = lambda: TensorDict({"observation": torch.zeros(3, 1, 1),  # noqa: E731
-                                "next": {"observation": torch.zeros(3, 1, 1), "reward": torch.ones(3, 1, 1),
-                                         "done": flags(True, True, True), "truncated": flags(False, False, True),
-                                         "terminated": flags(True, True, False),
-                                         "success": flags(True, False, False)}}, batch_size=[3, 1])
+    """Setting ``bootstrap_success`` on a built updater gives the targets of one built with that value
+    (:func:`_success_fall_limit_batch`; without truncation bootstrapping the time limit is 1 too)."""
+    batch = _success_fall_limit_batch
     limit = 1.5 if bootstrap_truncation else 1.0
     ppo = _constant_critic_ppo(bootstrap_success=True, bootstrap_truncation=bootstrap_truncation)
     assert ppo.compute_advantage(batch())["value_target"].flatten().tolist() == [1.5, 1.0, limit]

@@ -358,7 +358,6 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """With ``bootstrap_success_until`` the updates of batches that reach that many frames use the reference's
     terminals: the smoke run's two 512-frame batches, switched at 1024 frames."""
-    from edail_common import loop
     from edail_common.loop import bootstraps_success
     from edail_trl.ppo import PPOUpdater
 
@@ -371,7 +370,6 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
     assert [bootstraps_success(Config(bootstrap_success=b, bootstrap_success_until=u), f)
             for b, u, f in [(True, 0, 10**9), (False, 0, 1), (True, 100, 99), (True, 100, 100)]] == [
         True, False, True, False]
-    assert loop.bootstraps_success is bootstraps_success
     with pytest.raises(ValueError, match="bootstrap_success_until must be >= 0 frames, got -1"):
         Config(bootstrap_success_until=-1)
 
