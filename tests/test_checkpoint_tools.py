@@ -1,7 +1,8 @@
 """Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
 recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
 recipes/probe_push_failures.py (how FetchPush episodes fail), recipes/probe_action_sensitivity.py (how
-sharply D scores an action change) and recipes/probe_support.py (what the support gate would refuse)."""
+sharply D scores an action change), recipes/probe_support.py (what the support gate would refuse) and
+recipes/probe_success_values.py (the critic's values where episodes succeed)."""
 from __future__ import annotations
 
 import dataclasses
@@ -24,6 +25,7 @@ from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
 from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
+from probe_success_values import success_values  # noqa: E402
 from probe_support import probe as probe_support  # noqa: E402
 from probe_support import support_excess  # noqa: E402
 
@@ -244,3 +246,24 @@ def test_action_std_from_replaces_only_the_log_std(final_checkpoint: Path, tmp_p
     original = torch.load(final_checkpoint, weights_only=True)["actor"]
     assert torch.equal(seen[0][evaluate_module.LOG_STD], torch.full_like(original[evaluate_module.LOG_STD], -7.0))
     assert all(torch.equal(seen[0][k], v) for k, v in original.items() if k != evaluate_module.LOG_STD)
+
+
+def test_success_values_reads_the_checkpoints_critic(final_checkpoint: Path, tmp_path: Path) -> None:
+    """With the critic's head set to V = -0.25 everywhere, every value the probe reports is -0.25, and it plays
+    the episodes of recipes/evaluate.py (the same success rate, seed for seed)."""
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    critic = dict(ckpt["critic"], **{"module.head.weight": torch.zeros(1, ckpt["critic"]["module.head.weight"]
+                                                                       .shape[-1]),
+                                     "module.head.bias": torch.tensor([-0.25])})
+    path = tmp_path / "constant_critic.pt"
+    torch.save({**ckpt, "critic": critic}, path)
+    out = success_values(path, episodes=3, seed=5)
+    assert out["state_value_mean"] == pytest.approx(-0.25)
+    assert out["success_rate"] == evaluate_checkpoint(final_checkpoint, episodes=3, seed=5)["success_rate"]
+    if out["success_rate"] > 0:
+        assert out["success_value_mean"] == pytest.approx(-0.25) and out["success_value_positive"] == 0.0
+    else:
+        assert math.isnan(out["success_value_mean"]) and math.isnan(out["success_value_positive"])
+    torch.save({k: v for k, v in ckpt.items() if k != "critic"}, tmp_path / "bc.pt")
+    with pytest.raises(ValueError, match="needs an adversarial run's checkpoint \\(with a 'critic'\\)"):
+        success_values(tmp_path / "bc.pt", episodes=1)

@@ -256,6 +256,47 @@ def test_success_bootstrap_switches_between_updates(bootstrap_truncation):
     assert ppo.compute_advantage(batch())["value_target"].flatten().tolist() == [1.5, 1.0, limit]
 
 
+def test_positive_success_bootstrap_takes_max_of_value_and_zero():
+    """``bootstrap_success="positive"``: a success bootstraps from max(V(s'), 0). Two 1-step episodes that end
+    at a success, reward 1, gamma 0.5, V = observation: from V(s') = 2 the target is 1 + 0.5 * 2 = 2 (as with
+    ``True``); from V(s') = -2 it is 1, the true terminal (``True`` would give 1 + 0.5 * -2 = 0)."""
+    from torchrl.modules import ValueOperator
+    actor, _ = make_actor_critic(1, 1)
+    identity = nn.Linear(1, 1)
+    nn.init.ones_(identity.weight)
+    nn.init.zeros_(identity.bias)
+    critic = ValueOperator(identity, in_keys=["observation"])
+    flags = lambda *v: torch.tensor(v).view(2, 1, 1)  # noqa: E731
+
+    def batch() -> TensorDict:
+        return TensorDict({"observation": torch.zeros(2, 1, 1),
+                           "next": {"observation": torch.tensor([2.0, -2.0]).view(2, 1, 1),
+                                    "reward": torch.ones(2, 1, 1), "done": flags(True, True),
+                                    "truncated": flags(False, False), "terminated": flags(True, True),
+                                    "success": flags(True, True)}}, batch_size=[2, 1])
+
+    targets = {}
+    for mode in (False, True, "positive"):
+        ppo = PPOUpdater(actor, critic, gamma=0.5, lmbda=1.0, normalize_advantage=False, bootstrap_success=mode)
+        b = ppo.compute_advantage(batch())
+        targets[mode] = b["value_target"].flatten().tolist()
+        assert ppo.success_bootstrap_fraction(b) == {False: 0.0, True: 1.0, "positive": 0.5}[mode]
+    assert targets == {False: [1.0, 1.0], True: [2.0, 0.0], "positive": [2.0, 1.0]}
+
+
+def test_success_bootstrap_fraction_is_nan_without_successes():
+    ppo = _constant_critic_ppo(bootstrap_success="positive")
+    batch = _success_fall_limit_batch()
+    batch["next", "success"] = torch.zeros_like(batch["next", "success"])
+    assert math.isnan(ppo.success_bootstrap_fraction(ppo.compute_advantage(batch)))
+
+
+def test_bootstrap_success_rejects_unknown_modes():
+    ppo = _constant_critic_ppo()
+    with pytest.raises(ValueError, match="bootstrap_success must be False, True or 'positive', got 'always'"):
+        ppo.bootstrap_success = "always"
+
+
 def test_success_bootstrap_needs_success_key():
     ppo = _constant_critic_ppo(bootstrap_success=True)
     batch = TensorDict({"observation": torch.zeros(1, 1, 1),

@@ -374,6 +374,31 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
         Config(bootstrap_success_until=-1)
 
 
+def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--bootstrap-success positive`` reaches the PPO update of a smoke run (which logs the fraction of
+    successes it bootstrapped); ``true``/``false`` still parse as booleans; other words are refused."""
+    from edail_trl.ppo import PPOUpdater
+
+    assert [parse_args(Config(), ["--bootstrap-success", w]).bootstrap_success
+            for w in ("positive", "true", "false", "Positive")] == ["positive", True, False, "positive"]
+    with pytest.raises(SystemExit):
+        parse_args(Config(), ["--bootstrap-success", "always"])
+    with pytest.raises(ValueError, match="bootstrap_success must be false, true or positive, got 'always'"):
+        Config(bootstrap_success="always")
+    seen = []
+    real = PPOUpdater.update
+    monkeypatch.setattr(PPOUpdater, "update", lambda self, batch: (seen.append(self.bootstrap_success),
+                                                                   real(self, batch))[1])
+    cfg = parse_args(Config(), ["--preset", "smoke", "--bootstrap-success", "positive", "--logger", "csv",
+                                "--progress", "false", "--output-dir", str(tmp_path)])
+    train(cfg)
+    assert seen == ["positive", "positive"]
+    rows = [json.loads(line) for line in (tmp_path / cfg.name / "metrics.jsonl").read_text().splitlines()]
+    updates = [row for row in rows if "ppo/lr" in row]
+    assert len(updates) == 2 and all("ppo/success_bootstrap_fraction" in row for row in updates)
+
+
 @pytest.mark.parametrize("module", ["config", "loop", "methods"])  # the shared modules that have examples
 def test_recipe_module_examples_run(module: str) -> None:
     """The docstring examples of the recipes' shared modules run (the library's run in test_nets_diffusion)."""

@@ -23,6 +23,18 @@ def _f(default: Any, note: str, **kw: Any) -> Any:
     return field(default=default, metadata={"help": note, **kw})
 
 
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
+
+
+def _parse_success_mode(text: str) -> bool | str:
+    return "positive" if text.lower() == "positive" else _parse_bool(text)
+
+
 @dataclass
 class Config:
     # --- experiment -------------------------------------------------------------------------------------
@@ -91,9 +103,10 @@ class Config:
     max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
     bootstrap_truncation: bool = _f(True, "GAE bootstraps at the time limit (False: the time limit counts as a "
                                           "terminal, as the reference does for Fetch, Hand and Maze)")
-    bootstrap_success: bool = _f(False, "GAE bootstraps from the critic's value at a success that ends the episode "
-                                        "(an absorbing state instead of a terminal worth 0; against survival bias, "
-                                        "docs/concepts.md)")
+    bootstrap_success: bool | str = _f(False, "GAE bootstraps from the critic's value at a success that ends the "
+                                              "episode (an absorbing state instead of a terminal worth 0; against "
+                                              "survival bias, docs/concepts.md); 'positive': only where that value "
+                                              "is positive, i.e. from max(V, 0)", parse=_parse_success_mode)
     bootstrap_success_until: int = _f(0, "with bootstrap_success: from this many frames on, successes are true "
                                          "terminals again, as in the reference (0: never)")
     log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
@@ -132,6 +145,8 @@ class Config:
 
     def validate(self) -> None:
         """Raise ``ValueError`` with a one-line message for out-of-range values."""
+        if self.bootstrap_success not in (False, True, "positive"):
+            raise ValueError(f"bootstrap_success must be false, true or positive, got {self.bootstrap_success!r}")
         if self.bootstrap_success_until < 0:
             raise ValueError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")
         if not math.isfinite(self.bias):
@@ -195,14 +210,6 @@ def apply_preset(cfg: Config, preset: str | None) -> Config:
     return dataclasses.replace(cfg, preset=preset, **PRESETS[preset])
 
 
-def _parse_bool(text: str) -> bool:
-    if text.lower() in ("1", "true", "yes", "on"):
-        return True
-    if text.lower() in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
-
-
 def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     """Override ``base`` from the command line: ``--preset smoke --seed 3 --total-frames 2e6``.
 
@@ -214,7 +221,9 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     for f in fields(Config):
         kind = hints[f.name]
         conv: Any = str
-        if kind is bool:
+        if "parse" in f.metadata:  # a field with its own syntax (e.g. a boolean or a named mode)
+            conv = f.metadata["parse"]
+        elif kind is bool:
             conv = _parse_bool
         elif kind is int:
             conv = lambda s: int(float(s))  # noqa: E731  accepts 2e6

@@ -174,15 +174,16 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
 
 
-def bootstraps_success(cfg: Config, frames: int) -> bool:
-    """Whether the PPO update of the batch that brings the run to ``frames`` bootstraps at successes:
-    ``cfg.bootstrap_success`` until ``cfg.bootstrap_success_until`` frames (0: for the whole run).
+def bootstraps_success(cfg: Config, frames: int) -> bool | str:
+    """How the PPO update of the batch that brings the run to ``frames`` treats successes
+    (``PPOUpdater.bootstrap_success``): ``cfg.bootstrap_success`` until ``cfg.bootstrap_success_until`` frames
+    (0: for the whole run), ``False`` from then on.
 
     >>> bootstraps_success(Config(bootstrap_success=True, bootstrap_success_until=8192), 8192)
     False
     """
     until = cfg.bootstrap_success_until
-    return cfg.bootstrap_success and not (until and frames >= until)
+    return False if until and frames >= until else cfg.bootstrap_success
 
 
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,

@@ -65,6 +65,7 @@ __all__ = ["PPOUpdater", "RunningReturnScaler"]
 
 # written under "next" by ``bootstrap_success=True``: terminals that stop GAE's bootstrap (not the successes)
 _UNSUCCESSFUL_TERMINAL = "terminated_unsuccessful"
+_SUCCESS_MODES = (False, True, "positive")
 
 _METRIC_KEYS = (
     "loss_objective",
@@ -114,6 +115,11 @@ class PPOUpdater:
             With a per-step reward that is positive on expert-like steps (EDAIL's ``b > 0``), ending at
             the goal then no longer forfeits the continuation, so reaching it is not penalised. Reads
             ``("next", "success")``; terminals without success (a fall) still stop the bootstrap.
+            ``"positive"``: bootstraps a success only where the critic's value of the success state is
+            positive, so its target is ``r + gamma * max(V(s'), 0)``: where the values are positive this is
+            ``True``, where they are negative it is the reference's terminal, which is then worth more than
+            going on. A success is never worth less than either ending the episode or continuing
+            (docs/concepts.md, deviation 17).
     """
 
     def __init__(
@@ -137,7 +143,7 @@ class PPOUpdater:
         normalize_advantage: bool = True,
         reward_key: NestedKey = "reward",
         bootstrap_truncation: bool = True,
-        bootstrap_success: bool = False,
+        bootstrap_success: bool | str = False,
     ) -> None:
         self.actor, self.critic = actor, critic
         self.epochs, self.num_minibatches = int(epochs), int(num_minibatches)
@@ -183,8 +189,9 @@ class PPOUpdater:
 
     # ------------------------------------------------------------------ helpers
     @property
-    def bootstrap_success(self) -> bool:
-        """Whether a success that ends an episode bootstraps from the critic (see the class docstring).
+    def bootstrap_success(self) -> bool | str:
+        """Whether a success that ends an episode bootstraps from the critic: ``False``, ``True`` or
+        ``"positive"`` (see the class docstring).
 
         Settable between updates, e.g. to return to the reference's true terminals once the critic's values
         are negative (docs/concepts.md, deviation 17):
@@ -200,8 +207,10 @@ class PPOUpdater:
         return self._bootstrap_success
 
     @bootstrap_success.setter
-    def bootstrap_success(self, value: bool) -> None:
-        self._bootstrap_success = bool(value)
+    def bootstrap_success(self, value: bool | str) -> None:
+        if value not in _SUCCESS_MODES:
+            raise ValueError(f"bootstrap_success must be False, True or 'positive', got {value!r}")
+        self._bootstrap_success = value if isinstance(value, str) else bool(value)
         self.gae.set_keys(terminated=_UNSUCCESSFUL_TERMINAL if self._bootstrap_success else self._terminal_key)
 
     def parameters(self):
@@ -233,9 +242,13 @@ class PPOUpdater:
         if self.bootstrap_success:
             nxt = batch.get("next")
             if "success" not in nxt.keys():
-                raise KeyError("PPOUpdater(bootstrap_success=True) needs ('next', 'success') in the batch")
-            terminal = nxt.get(self._terminal_key) & ~nxt.get("success").bool()
-            nxt.set(_UNSUCCESSFUL_TERMINAL, terminal)
+                raise KeyError(f"PPOUpdater(bootstrap_success={self.bootstrap_success!r}) needs ('next', 'success') "
+                               "in the batch")
+            bootstrapped = nxt.get("success").bool()
+            if self.bootstrap_success == "positive":  # only where the success state's value is positive
+                value = self.critic(nxt.select(*self.critic.in_keys)).get(self.gae.tensor_keys.value)
+                bootstrapped = bootstrapped & (value > 0)
+            nxt.set(_UNSUCCESSFUL_TERMINAL, nxt.get(self._terminal_key) & ~bootstrapped)
         self.gae(batch)
         if self.normalize_advantage:
             adv = batch.get("advantage")
@@ -256,6 +269,19 @@ class PPOUpdater:
         advantage = batch.get("advantage")
         return float(advantage[terminated.expand_as(advantage)].mean())
 
+    def success_bootstrap_fraction(self, batch: TensorDictBase) -> float:
+        """Fraction of the batch's successes that end an episode which GAE bootstrapped (after
+        :meth:`compute_advantage`): 0 or 1 unless ``bootstrap_success="positive"``; NaN without any."""
+        nxt = batch.get("next")
+        if "success" not in nxt.keys():
+            return float("nan")
+        successes = nxt.get("success").bool() & nxt.get(self._terminal_key)
+        if not successes.any():
+            return float("nan")
+        if not self.bootstrap_success:
+            return 0.0
+        return float((successes & ~nxt.get(_UNSUCCESSFUL_TERMINAL)).sum() / successes.sum())
+
     # ------------------------------------------------------------------ update
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One PPO iteration on ``batch`` (collector output, ``[*envs, T]``); returns detached metrics.
@@ -265,7 +291,7 @@ class PPOUpdater:
         ``value_clip_fraction`` (when value clipping is on), ``explained_variance``, ``grad_norm``;
         plus ``explained_variance_pre`` (critic before the update, whole batch), ``lr`` (used for this
         update), ``value_target_mean``, ``advantage_at_termination`` (see that method; NaN when no
-        episode terminated) and ``num_updates``.
+        episode terminated), ``success_bootstrap_fraction`` (see that method) and ``num_updates``.
         """
         batch = batch.exclude("advantage", "value_target", "state_value", ("next", "state_value"))
         self.compute_advantage(batch)
@@ -273,6 +299,7 @@ class PPOUpdater:
             v, tgt = batch.get("state_value"), batch.get("value_target")
             ev_pre = 1.0 - (tgt - v).var() / (tgt.var() + 1e-8)
         adv_terminal = self.advantage_at_termination(batch)
+        success_bootstrapped = self.success_bootstrap_fraction(batch)
         lr_used = self.lr
         flat = batch.select(*self._loss_keys, strict=False).reshape(-1)
         sums: dict[str, float] = {}
@@ -302,6 +329,7 @@ class PPOUpdater:
             lr=lr_used,
             value_target_mean=float(tgt.mean()),
             advantage_at_termination=adv_terminal,
+            success_bootstrap_fraction=success_bootstrapped,
             num_updates=float(self.num_updates),
         )
         return metrics
