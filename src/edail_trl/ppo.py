@@ -63,7 +63,8 @@ from torchrl.objectives.value import GAE
 
 __all__ = ["PPOUpdater", "RunningReturnScaler"]
 
-# written under "next" by ``bootstrap_success=True``: terminals that stop GAE's bootstrap (not the successes)
+# written under "next" when bootstrap_success is on: the terminals that stop GAE's bootstrap (not the
+# bootstrapped successes)
 _UNSUCCESSFUL_TERMINAL = "terminated_unsuccessful"
 _SUCCESS_MODES = (False, True, "positive")
 
