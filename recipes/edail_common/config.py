@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, get_type_hints
 
+from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES
+
 from .methods import METHODS as _METHOD_TABLE
 
 METHODS = tuple(_METHOD_TABLE)
@@ -145,7 +147,7 @@ class Config:
 
     def validate(self) -> None:
         """Raise ``ValueError`` with a one-line message for out-of-range values."""
-        if self.bootstrap_success not in (False, True, "positive"):
+        if self.bootstrap_success not in SUCCESS_BOOTSTRAP_MODES:
             raise ValueError(f"bootstrap_success must be false, true or positive, got {self.bootstrap_success!r}")
         if self.bootstrap_success_until < 0:
             raise ValueError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")

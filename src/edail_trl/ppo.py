@@ -66,7 +66,8 @@ __all__ = ["PPOUpdater", "RunningReturnScaler"]
 # written under "next" when bootstrap_success is on: the terminals that stop GAE's bootstrap (not the
 # bootstrapped successes)
 _UNSUCCESSFUL_TERMINAL = "terminated_unsuccessful"
-_SUCCESS_MODES = (False, True, "positive")
+# the values PPOUpdater.bootstrap_success (and the recipes' --bootstrap-success) accept
+SUCCESS_BOOTSTRAP_MODES = (False, True, "positive")
 
 _METRIC_KEYS = (
     "loss_objective",
@@ -209,7 +210,7 @@ class PPOUpdater:
 
     @bootstrap_success.setter
     def bootstrap_success(self, value: bool | str) -> None:
-        if value not in _SUCCESS_MODES:
+        if value not in SUCCESS_BOOTSTRAP_MODES:
             raise ValueError(f"bootstrap_success must be False, True or 'positive', got {value!r}")
         self._bootstrap_success = value if isinstance(value, str) else bool(value)
         self.gae.set_keys(terminated=_UNSUCCESSFUL_TERMINAL if self._bootstrap_success else self._terminal_key)
