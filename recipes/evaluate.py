@@ -1,6 +1,7 @@
 """Evaluate a run's checkpoint on more episodes than the run's own evaluations.
 
     python recipes/evaluate.py runs/edail_fetchpush_0.01_s0/final.pt --episodes 200 [--deterministic]
+    python recipes/evaluate.py runs/<run>/checkpoint_*.pt --episodes 200   # several checkpoints + their mean
 
 The run's policy acts in ``--episodes`` fresh evaluation envs of its task (the task's protocol, the run's
 ``init_noise``), with the observation normaliser frozen at the checkpoint's statistics, exactly as the run's
@@ -8,6 +9,13 @@ periodic evaluations do (``edail_common.evaluation.evaluate``: the first episode
 actions unless ``--deterministic``). It prints one JSON line: ``success_rate`` with its binomial standard
 error, ``return``, ``episode_length``, and the episodes and seed used. A run's own evaluations have 20
 episodes (a standard error of up to 11 points); 200 bring it to 3.5.
+
+Given several checkpoints (e.g. the ``checkpoint_<frames>.pt`` that ``--keep-checkpoints true`` keeps), it
+prints one line per checkpoint and then their summary: the mean success rate, its spread between checkpoints
+and the standard error that the episodes alone give the mean (every checkpoint plays the same env seeds, so
+where outcomes correlate across checkpoints this understates it). One checkpoint of an adversarial run samples a
+policy whose success rate wanders from iteration to iteration (docs/results.md, "Session 13"); the mean over
+the last few checkpoints is the steadier figure.
 
 Two swaps separate what moved between two checkpoints of one run: ``--normaliser-from OTHER`` evaluates
 with the other checkpoint's observation statistics, ``--action-std-from OTHER`` with its action std (the
@@ -66,6 +74,26 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
             "frames": float(ckpt["frames"]), "deterministic": float(deterministic), "seed": float(seed)}
 
 
+def summarise(results: list[dict[str, float]]) -> dict[str, float]:
+    """Mean success rate of several checkpoints' evaluations, the population standard deviation between
+    them, and the standard error of the mean from the episodes alone (``sqrt(sum(se_i**2)) / n``).
+
+    >>> s = summarise([{"success_rate": 0.5, "success_se": 0.03, "frames": 1.0},
+    ...                {"success_rate": 0.7, "success_se": 0.04, "frames": 2.0}])
+    >>> {k: round(v, 4) for k, v in s.items()}
+    {'checkpoints': 2.0, 'success_rate_mean': 0.6, 'success_rate_std': 0.1, 'success_se_of_mean': 0.025, 'first_frames': 1.0, 'last_frames': 2.0}
+    """
+    if not results:
+        raise ValueError("summarise needs at least one evaluation")
+    rates = [r["success_rate"] for r in results]
+    n = len(rates)
+    mean = sum(rates) / n
+    return {"checkpoints": float(n), "success_rate_mean": mean,
+            "success_rate_std": math.sqrt(sum((x - mean) ** 2 for x in rates) / n),
+            "success_se_of_mean": math.sqrt(sum(r["success_se"] ** 2 for r in results)) / n,
+            "first_frames": min(r["frames"] for r in results), "last_frames": max(r["frames"] for r in results)}
+
+
 def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
                       stats: dict | None = None) -> tuple[TransformedEnv, ProbabilisticActor]:
     """``num_envs`` envs of the checkpoint's task (seeds ``seed + k``) whose normaliser is frozen at the
@@ -97,8 +125,10 @@ def _adversarial_checkpoint(path: str | Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Prints and returns the one checkpoint's evaluation, or, given several, their :func:`summarise`."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("checkpoint", type=Path, help="a run's checkpoint.pt / final.pt")
+    p.add_argument("checkpoints", type=Path, nargs="+", metavar="checkpoint",
+                   help="a run's checkpoint.pt / final.pt; several: each, then their mean")
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--deterministic", action="store_true", help="the mean action instead of a sample")
     p.add_argument("--seed", type=int, default=20_000, help="env seeds seed + k; the action noise's seed")
@@ -108,10 +138,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                    help="use this checkpoint's action std (log-std) instead of the evaluated one's")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    result = evaluate_checkpoint(args.checkpoint, args.episodes, deterministic=args.deterministic, seed=args.seed,
-                                 normaliser_from=args.normaliser_from, action_std_from=args.action_std_from)
-    print(json.dumps({k: round(v, 4) for k, v in result.items()}))
-    return result
+    results = []
+    for path in args.checkpoints:
+        result = evaluate_checkpoint(path, args.episodes, deterministic=args.deterministic, seed=args.seed,
+                                     normaliser_from=args.normaliser_from, action_std_from=args.action_std_from)
+        line = {k: round(v, 4) for k, v in result.items()}
+        print(json.dumps(line if len(args.checkpoints) == 1 else {"checkpoint": str(path), **line}), flush=True)
+        results.append(result)
+    if len(results) == 1:
+        return results[0]
+    summary = summarise(results)
+    print(json.dumps({"summary": {k: round(v, 4) for k, v in summary.items()}}))
+    return summary
 
 
 if __name__ == "__main__":

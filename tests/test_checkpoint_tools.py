@@ -20,6 +20,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from edail_common import Config, train  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
+from evaluate import main as evaluate_main  # noqa: E402
+from evaluate import summarise as summarise_evaluations  # noqa: E402
 from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
 from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
 from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
@@ -55,6 +57,43 @@ def test_evaluate_checkpoint_is_reproducible_and_reports_the_standard_error(fina
 def test_evaluate_checkpoint_rejects_no_episodes(final_checkpoint: Path) -> None:
     with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):
         evaluate_checkpoint(final_checkpoint, episodes=0)
+
+
+def test_summarise_evaluations_against_hand_computed_values() -> None:
+    out = summarise_evaluations([{"success_rate": 0.2, "success_se": 0.03, "frames": 300.0},
+                                 {"success_rate": 0.5, "success_se": 0.04, "frames": 100.0},
+                                 {"success_rate": 0.8, "success_se": 0.0, "frames": 200.0}])
+    assert out["checkpoints"] == 3 and out["success_rate_mean"] == pytest.approx(0.5)
+    assert out["success_rate_std"] == pytest.approx(math.sqrt((0.09 + 0 + 0.09) / 3))  # population std
+    assert out["success_se_of_mean"] == pytest.approx(0.05 / 3)  # sqrt(0.03² + 0.04² + 0²) / 3
+    assert (out["first_frames"], out["last_frames"]) == (100.0, 300.0)
+    with pytest.raises(ValueError, match="at least one evaluation"):
+        summarise_evaluations([])
+
+
+def test_evaluate_main_on_several_checkpoints_prints_each_then_their_summary(
+        final_checkpoint: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    paths = [final_checkpoint.parent / "checkpoint.pt", final_checkpoint]
+    summary = evaluate_main([*map(str, paths), "--episodes", "2", "--seed", "4"])
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    each = [evaluate_checkpoint(path, episodes=2, seed=4) for path in paths]
+    assert [line["checkpoint"] for line in lines[:2]] == list(map(str, paths))
+    assert [line["success_rate"] for line in lines[:2]] == [round(e["success_rate"], 4) for e in each]
+    assert summary == summarise_evaluations(each)
+    assert lines[2] == {"summary": {k: round(v, 4) for k, v in summary.items()}}
+    # one checkpoint: its own line, as before (no "checkpoint" entry, no summary)
+    assert evaluate_main([str(final_checkpoint), "--episodes", "2", "--seed", "4"]) == each[1]
+    assert "checkpoint" not in json.loads(capsys.readouterr().out)
+
+
+def test_evaluate_module_doctests() -> None:
+    import doctest
+
+    import evaluate as evaluate_module
+    result = doctest.testmod(evaluate_module)
+    assert result.attempted >= 1 and result.failed == 0
 
 
 def test_evaluate_checkpoint_rejects_a_bc_checkpoint(tmp_path: Path) -> None:
