@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -87,9 +88,8 @@ def summarise(results: list[dict[str, float]]) -> dict[str, float]:
         raise ValueError("summarise needs at least one evaluation")
     rates = [r["success_rate"] for r in results]
     n = len(rates)
-    mean = sum(rates) / n
-    return {"checkpoints": float(n), "success_rate_mean": mean,
-            "success_rate_std": math.sqrt(sum((x - mean) ** 2 for x in rates) / n),
+    return {"checkpoints": float(n), "success_rate_mean": statistics.fmean(rates),
+            "success_rate_std": statistics.pstdev(rates),
             "success_se_of_mean": math.sqrt(sum(r["success_se"] ** 2 for r in results)) / n,
             "first_frames": min(r["frames"] for r in results), "last_frames": max(r["frames"] for r in results)}
 
