@@ -1,4 +1,5 @@
-"""StableVecNorm: VecNormV2's numbers, without the NaN scale of a constant feature."""
+"""StableVecNorm: VecNormV2's numbers (in float32), without the NaN scale of a constant feature, and float64
+statistics that keep the variance of a feature far from 0."""
 from __future__ import annotations
 
 import pytest
@@ -8,8 +9,8 @@ from torchrl.envs import GymEnv, TransformedEnv, VecNormV2
 from edail_trl.normalization import StableVecNorm
 
 
-def _env(norm_cls, seed=0):
-    env = TransformedEnv(GymEnv("Pendulum-v1"), norm_cls(in_keys=["observation"], reduce_batch_dims=True))
+def _env(norm_cls, seed=0, **kwargs):
+    env = TransformedEnv(GymEnv("Pendulum-v1"), norm_cls(in_keys=["observation"], reduce_batch_dims=True, **kwargs))
     env.set_seed(seed)
     return env
 
@@ -20,9 +21,18 @@ def _poison(vecnorm) -> None:
     vecnorm._var["observation"][0] = loc[0] ** 2 - 1e-7
 
 
-def test_same_numbers_and_state_as_vecnormv2():
+def _rollout(env, actions):
+    td, rows = env.reset(), []
+    for a in actions:
+        td = env.step(td.set("action", a))
+        rows.append(td["next", "observation"].clone())
+        td = td["next"]
+    return torch.stack(rows)
+
+
+def test_float32_stats_give_the_same_numbers_and_state_as_vecnormv2():
     torch.manual_seed(0)
-    ref, new = _env(VecNormV2), _env(StableVecNorm)
+    ref, new = _env(VecNormV2), _env(StableVecNorm, stats_dtype=torch.float32)
     actions = torch.rand(50, 1) * 4 - 2
     tds = []
     for env in (ref, new):
@@ -66,3 +76,53 @@ def test_constant_feature_rounding_gives_finite_scale_and_observations(decay):
     assert torch.isfinite(td_new["next", "observation"]).all()
     ref.close()
     new.close()
+
+
+def test_float64_stats_observations_stay_float32_and_match_vecnormv2():
+    torch.manual_seed(0)
+    ref, new = _env(VecNormV2), _env(StableVecNorm)
+    actions = torch.rand(50, 1) * 4 - 2
+    obs_ref, obs_new = _rollout(ref, actions), _rollout(new, actions)
+    assert obs_new.dtype == torch.float32
+    assert new.transform._loc["observation"].dtype == torch.float64
+    assert new.transform._var["observation"].dtype == torch.float64
+    torch.testing.assert_close(obs_new, obs_ref, rtol=1e-4, atol=1e-5)
+    # a float32 state dict (an older checkpoint, or VecNormV2's) loads and is converted to float64
+    new.transform.load_state_dict(ref.transform.state_dict())
+    assert new.transform._loc["observation"].dtype == torch.float64
+    torch.testing.assert_close(new.transform._loc["observation"], ref.transform._loc["observation"].double())
+    _rollout(new, actions[:3])  # and keeps updating
+    ref.close()
+    new.close()
+
+
+def test_float64_stats_keep_an_update_that_float32_rounds_away():
+    """One count-based update at 4M frames of a feature near 1.36 (FetchPush's goal x), by hand: the step of
+    E[x] is 8 / (4e6 + 8) * (1.40 - 1.3632) = 7.36e-8, under one float32 ulp of 1.3632 (1.19e-7)."""
+    from tensordict import TensorDict
+
+    loc0, true_var, count0, x = 1.3632, 8.33e-4, 4_000_000, 1.40
+    steps = {}
+    for dtype in (torch.float32, torch.float64):
+        vn = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True, stats_dtype=dtype)
+        vn._maybe_stateful_init(TensorDict(observation=torch.zeros(8, 1), batch_size=[8]))
+        vn._loc["observation"].fill_(loc0)
+        vn._var["observation"].fill_(loc0 ** 2 + true_var)
+        vn._count["observation"].fill_(count0)
+        before = vn._loc["observation"].double().clone()
+        vn._stateful_update(TensorDict(observation=torch.full((8, 1), x), batch_size=[8]))
+        steps[dtype] = (vn._loc["observation"].double() - before).item()
+    by_hand = 8 / (count0 + 8) * (torch.tensor(x, dtype=torch.float32).double().item() - loc0)
+    assert steps[torch.float64] == pytest.approx(by_hand, rel=1e-6)
+    assert abs(steps[torch.float32] / by_hand - 1) > 0.3  # float32 rounds the step to 0 or 1 ulp
+
+
+def test_shared_statistics_of_another_dtype_are_refused():
+    from tensordict import TensorDict
+
+    stats = TensorDict(loc=TensorDict(observation=torch.zeros(3)), var=TensorDict(observation=torch.zeros(3)),
+                       count=TensorDict(observation=torch.zeros((), dtype=torch.int64)))
+    with pytest.raises(ValueError, match="shared statistics are .*float32.*expected torch.float64"):
+        StableVecNorm(in_keys=["observation"], reduce_batch_dims=True, shared_data=stats)
+    with pytest.raises(ValueError, match="stats_dtype must be a floating dtype"):
+        StableVecNorm(in_keys=["observation"], stats_dtype=torch.int64)

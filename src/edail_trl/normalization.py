@@ -1,18 +1,30 @@
-"""Observation normalisation: torchrl's ``VecNormV2`` without its NaN on near-constant features.
+"""Observation normalisation: torchrl's ``VecNormV2`` with float64 statistics and no NaN scale.
 
-``VecNormV2`` keeps running (EMA) estimates of E[x] and E[x²] and normalises with
-``scale = sqrt(E[x²] - E[x]²)``. For a feature that stays constant, such as FetchPush's block height while the
-block sits on the table or its blocked finger joints, the true variance is 0 and the float32 difference
-``E[x²] - E[x]²`` is rounding noise that can come out *negative*; ``sqrt`` then returns NaN, which
+``VecNormV2`` keeps running (EMA or count-based) estimates of E[x] and E[x²] and normalises with
+``scale = sqrt(E[x²] - E[x]²)``. It keeps them in the observations' dtype, float32. That fails in two ways,
+and :class:`StableVecNorm` mends both.
+
+*A constant feature gets a NaN scale.* For a feature that stays constant, such as FetchPush's block height
+while the block sits on the table or its blocked finger joints, the true variance is 0 and the float32
+difference ``E[x²] - E[x]²`` is rounding noise that can come out *negative*; ``sqrt`` then returns NaN, which
 ``clamp_min(eps)`` keeps. One NaN scale turns that feature of every observation into NaN. In the env that means
 NaN actions in every sub-env at the same step, and MuJoCo's ``QACC`` instability warnings follow. This is what
 stopped the main FetchPush run at 1,966,080 frames: the policy had stopped touching the block, so the block
-height's EMA variance decayed to the float32 rounding level (``docs/results.md``).
+height's EMA variance decayed to the float32 rounding level (``docs/results.md``). :class:`StableVecNorm`
+clamps the variance at 0 before the square root, so such a feature gets ``scale = eps`` (the normalised value
+is then ``(x - mean) / eps``, as VecNormV2 intends for zero variance).
 
-:class:`StableVecNorm` clamps the variance at 0 before the square root, so such a feature gets
-``scale = eps`` (the normalised value is then ``(x - mean) / eps``, as VecNormV2 intends for zero variance).
-Where ``E[x²] >= E[x]²`` it computes exactly what ``VecNormV2`` computes, bit for bit, and its state dict is
-the same, so checkpoints are interchangeable.
+*A feature far from 0 with a small spread loses its variance over millions of frames.* The count-based
+update ``E[x²] += n/count · (mean(x²) - E[x²])`` adds, at 4M frames, about 1e-7 to a value near 1.86 (FetchPush's
+goal x is 1.36 ± 0.03 m): one or two float32 ulps, so each step's rounding is as large as the step. The
+rounding accumulates, and ``E[x²] - E[x]²``, a difference of two numbers that agree in their first 3-4
+digits, wanders by tens of percent of the true 8.3e-4. A 4.8M-frame simulation
+(``benchmarks/normaliser_precision.py``) gives 7.66e-4 to 1.21e-3 in float32, where the values seen have
+8.35e-4 to 8.38e-4 and float64 gives that to four digits. In one FetchPush run it
+collapsed at 3.9M frames: the goal x's scale shrank by a factor 0.23 between the 3.75M and 4.0M checkpoints,
+and the policy's success fell from 88 % to 60 %. :class:`StableVecNorm` keeps and updates the statistics in float64
+(``stats_dtype``), as the reference's ``VecNormalize`` (numpy float64) does, and returns observations in
+their own dtype.
 
 Examples:
     >>> import torch
@@ -21,9 +33,9 @@ Examples:
     >>> td = TensorDict(observation=torch.ones(3))
     >>> _ = vn._maybe_stateful_init(td)
     >>> vn._loc["observation"].fill_(0.425)
-    tensor([0.4250, 0.4250, 0.4250])
-    >>> vn._var["observation"].fill_(0.425 ** 2 - 1e-7)  # E[x²] a hair below E[x]²: rounding noise
-    tensor([0.1806, 0.1806, 0.1806])
+    tensor([0.4250, 0.4250, 0.4250], dtype=torch.float64)
+    >>> vn._var["observation"].fill_(0.425 ** 2 - 1e-12)  # E[x²] a hair below E[x]²: rounding noise
+    tensor([0.1806, 0.1806, 0.1806], dtype=torch.float64)
     >>> vn._count["observation"].fill_(10_000)
     tensor(10000)
     >>> bool(torch.isfinite(vn.scale["observation"]).all())
@@ -32,7 +44,10 @@ Examples:
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
+from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from torchrl.envs import VecNormV2
 
@@ -48,18 +63,66 @@ def _bias_correction(vecnorm: VecNormV2, count: TensorDictBase, like: TensorDict
 
 
 class StableVecNorm(VecNormV2):
-    """``VecNormV2`` whose variance ``E[x²] - E[x]²`` is clamped at 0 (no NaN scale for constant features).
+    """``VecNormV2`` with float64 statistics and its variance ``E[x²] - E[x]²`` clamped at 0.
 
-    Same constructor, statistics, state dict and outputs as ``VecNormV2`` wherever its variance is
-    non-negative; see the module docstring for why the clamp is needed.
+    Args and keyword args: those of ``VecNormV2``, plus ``stats_dtype`` (default ``torch.float64``), the dtype
+    in which E[x] and E[x²] are kept and updated. Observations keep their own dtype. With
+    ``stats_dtype=torch.float32`` it computes exactly what ``VecNormV2`` computes, bit for bit, wherever the
+    variance is non-negative, and its state dict is the same. A state dict saved in either dtype loads into
+    either; the statistics are converted to ``stats_dtype``. See the module docstring for why both changes
+    are needed.
     """
+
+    def __init__(self, *args: Any, stats_dtype: torch.dtype = torch.float64, **kwargs: Any) -> None:
+        if not stats_dtype.is_floating_point:
+            raise ValueError(f"StableVecNorm: stats_dtype must be a floating dtype, got {stats_dtype}")
+        self.stats_dtype = stats_dtype
+        super().__init__(*args, **kwargs)
+        if self.stateful and self._loc is not None:  # shared_data given: the owner made them stats_dtype
+            self._check_stats_dtype()
+
+    def _check_stats_dtype(self) -> None:
+        dtypes = {leaf.dtype for leaf in (*self._loc.values(True, True), *self._var.values(True, True))}
+        if dtypes != {self.stats_dtype}:
+            raise ValueError(f"StableVecNorm: shared statistics are {sorted(map(str, dtypes))}, expected "
+                             f"{self.stats_dtype}; build them with a StableVecNorm of the same stats_dtype")
+
+    def _to_stats_dtype(self) -> None:
+        if self._loc is None:
+            return
+        shared = self._stats_are_shared()
+        cast = (lambda x: x.to(self.stats_dtype))  # noqa: E731
+        if any(leaf.dtype != self.stats_dtype for leaf in self._loc.values(True, True)):
+            self._loc, self._var = self._loc.apply(cast), self._var.apply(cast)
+            if shared:
+                self._loc.share_memory_()
+                self._var.share_memory_()
+
+    def _maybe_stateful_init(self, data: TensorDictBase) -> None:
+        super()._maybe_stateful_init(data)
+        self._to_stats_dtype()
+
+    def set_extra_state(self, state: OrderedDict) -> None:
+        super().set_extra_state(state)
+        if self.stateful:
+            self._to_stats_dtype()
+
+    def _stateful_update(self, data: TensorDictBase) -> None:
+        # lerp_ needs its end in the statistics' dtype; the batch mean is then taken in that precision too
+        super()._stateful_update(data.apply(lambda x: x.to(self.stats_dtype) if x.is_floating_point() else x))
 
     def _norm(self, data: TensorDictBase, loc: TensorDictBase, var: TensorDictBase,
               count: TensorDictBase) -> TensorDictBase:
-        # VecNormV2._norm computes var - loc**2 itself: raising E[x²] to at least E[x]² makes that difference
-        # exactly 0 where it would have been negative, and leaves it untouched elsewhere.
+        # VecNormV2._norm computes var - loc**2 itself, here in the statistics' dtype: raising E[x²] to at
+        # least E[x]² makes that difference exactly 0 where it would have been negative, and leaves it
+        # untouched elsewhere. The result is cast back to each observation's own dtype.
         var = var.apply(lambda v, m: v.maximum(m.pow(2)), loc)
-        return super()._norm(data, loc, var, count)
+        out = super()._norm(data, loc, var, count)
+        for in_key, out_key in zip(self._in_keys_safe, self.out_keys):
+            value = data.get(in_key, None)
+            if value is not None and out_key in out.keys(True, True):
+                out.set(out_key, out.get(out_key).to(value.dtype))
+        return out
 
     def _get_loc_scale(self, loc_only: bool = False) -> tuple:
         if loc_only or not self.stateful:
