@@ -34,16 +34,7 @@ def test_float32_stats_give_the_same_numbers_and_state_as_vecnormv2():
     torch.manual_seed(0)
     ref, new = _env(VecNormV2), _env(StableVecNorm, stats_dtype=torch.float32)
     actions = torch.rand(50, 1) * 4 - 2
-    tds = []
-    for env in (ref, new):
-        td = env.reset()
-        rows = []
-        for a in actions:
-            td = env.step(td.set("action", a))
-            rows.append(td["next", "observation"].clone())
-            td = td["next"]
-        tds.append(torch.stack(rows))
-    assert torch.equal(tds[0], tds[1])
+    assert torch.equal(_rollout(ref, actions), _rollout(new, actions))
     sd_ref, sd_new = ref.transform.state_dict(), new.transform.state_dict()
     assert sd_ref.keys() == sd_new.keys()
     for k in sd_ref["_extra_state"]:

@@ -81,26 +81,30 @@ class StableVecNorm(VecNormV2):
         if self.stateful and self._loc is not None:  # shared_data given: the owner made them stats_dtype
             self._check_stats_dtype()
 
+    def _stats_dtypes(self) -> set[torch.dtype]:
+        return {leaf.dtype for leaf in (*self._loc.values(True, True), *self._var.values(True, True))}
+
     def _check_stats_dtype(self) -> None:
-        dtypes = {leaf.dtype for leaf in (*self._loc.values(True, True), *self._var.values(True, True))}
+        dtypes = self._stats_dtypes()
         if dtypes != {self.stats_dtype}:
             raise ValueError(f"StableVecNorm: shared statistics are {sorted(map(str, dtypes))}, expected "
                              f"{self.stats_dtype}; build them with a StableVecNorm of the same stats_dtype")
 
     def _to_stats_dtype(self) -> None:
-        if self._loc is None:
+        if self._loc is None or self._stats_dtypes() == {self.stats_dtype}:
             return
         shared = self._stats_are_shared()
-        cast = (lambda x: x.to(self.stats_dtype))  # noqa: E731
-        if any(leaf.dtype != self.stats_dtype for leaf in self._loc.values(True, True)):
-            self._loc, self._var = self._loc.apply(cast), self._var.apply(cast)
-            if shared:
-                self._loc.share_memory_()
-                self._var.share_memory_()
+        self._loc, self._var = (stats.apply(lambda x: x.to(self.stats_dtype)) for stats in (self._loc, self._var))
+        if shared:  # set_extra_state shares what it loads; no other process holds these tensors yet
+            self._loc.share_memory_()
+            self._var.share_memory_()
 
     def _maybe_stateful_init(self, data: TensorDictBase) -> None:
+        # called on every step; the statistics are created (in the observations' dtype) only on the first
+        fresh = not bool(self.initialized)
         super()._maybe_stateful_init(data)
-        self._to_stats_dtype()
+        if fresh:
+            self._to_stats_dtype()
 
     def set_extra_state(self, state: OrderedDict) -> None:
         super().set_extra_state(state)
