@@ -28,11 +28,25 @@ def metrics_file(path: Path) -> Path:
 
 
 def read_rows(path: Path) -> list[dict]:
-    """The logged rows of a run directory or metrics file (gzipped or not)."""
+    """The logged rows of a run directory or metrics file (gzipped or not).
+
+    A last line without its newline is a row a live run is still writing: it is skipped if it does not parse.
+    """
     file = metrics_file(path)
     opener = gzip.open if file.suffix == ".gz" else open
     with opener(file, "rt") as f:
-        return [json.loads(line) for line in f if line.strip()]
+        lines = f.read().split("\n")
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as error:
+            if number == len(lines):  # no newline after it: still being written
+                continue
+            raise ValueError(f"{file}:{number} is not a JSON row of a metrics log ({error.msg})") from None
+    return rows
 
 
 def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:

@@ -397,3 +397,9 @@ def test_window_means_errors_name_the_problem(tmp_path):
     (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "other": 1.0}) + "\n")
     with pytest.raises(ValueError, match="no run logged the metric"):
         window_means.main([str(tmp_path)])
+    # a live run's half-written last row is skipped; anything else that is not JSON is an error naming the line
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "m": 0.5}) + "\n" + '{"frames": 2, "m"')
+    assert window_means.read_rows(tmp_path) == [{"frames": 1, "m": 0.5}]
+    (tmp_path / "train.log").write_text("UserWarning: something\n" + json.dumps({"frames": 1}) + "\n")
+    with pytest.raises(ValueError, match=r"train.log:1 is not a JSON row of a metrics log \(Expecting value\)"):
+        window_means.read_rows(tmp_path / "train.log")
