@@ -10,6 +10,7 @@ from edail_trl.discriminators import (
     DiffAILDiscriminator, DiffusionDiscriminator, DrawAveragedLogit, MLPLogitDiscriminator, diffail_logit,
     drail_logit, normalize_observation,
 )
+from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 
 torch.set_num_threads(1)
@@ -168,6 +169,21 @@ def test_normalize_observation_matches_the_env_normaliser():
     assert torch.equal(expert["observation"], raw) and torch.equal(out["action"], expert["action"])
     clipped = normalize_observation(TensorDict(observation=raw * 100, batch_size=[6]), vn, clip=2.0)
     assert clipped["observation"].abs().max() <= 2.0
+
+
+def test_normalize_observation_is_bit_identical_to_a_float64_count_based_env_normaliser():
+    """The recipes' normaliser (StableVecNorm, float64 statistics, decay 1): expert data and the env's observations
+    of the same state are normalised in the same precision, so they agree exactly, not to float32 rounding."""
+    torch.manual_seed(0)
+    vn = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
+    for _ in range(5):
+        vn._step(TensorDict(), TensorDict(observation=torch.randn(4, 3) * 0.03 + 1.36, batch_size=[4]))
+    raw = torch.randn(6, 3) * 0.03 + 1.36
+    out = normalize_observation(TensorDict(observation=raw, batch_size=[6]), vn)
+    vn.freeze()
+    env_normed = vn._step(TensorDict(), TensorDict(observation=raw.clone(), batch_size=[6]))["observation"]
+    assert out["observation"].dtype == torch.float32
+    assert torch.equal(out["observation"], env_normed)
 
 
 def test_normalize_observation_errors():

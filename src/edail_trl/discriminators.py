@@ -370,7 +370,9 @@ def normalize_observation(
             if value is None:
                 continue
             found = True
-            normed = (value - loc.get(in_key).to(value)) / scale.get(in_key).to(value)
+            # in the statistics' dtype (float64 for StableVecNorm), cast back like the env's own normalisation
+            device = value.device
+            normed = ((value - loc.get(in_key).to(device)) / scale.get(in_key).to(device)).to(value.dtype)
             if clip is not None:
                 normed = normed.clamp(-clip, clip)
             out.set(dst, normed)
