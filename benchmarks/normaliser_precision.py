@@ -36,13 +36,14 @@ def simulate(steps: int, num_envs: int = 8, episode_length: int = 60, seed: int 
         norms[dtype]._maybe_stateful_init(TensorDict(observation=torch.zeros(num_envs, 1), batch_size=[num_envs]))
     total, total_sq, count, rows = 0.0, 0.0, 0, []
     for step in range(steps):
-        x = goals[step // episode_length]
-        batch = TensorDict(observation=x.float(), batch_size=[num_envs])  # what the env returns: float32
+        x = goals[step // episode_length].float()  # what the env returns: float32
+        batch = TensorDict(observation=x, batch_size=[num_envs])
         for norm in norms.values():
             norm._stateful_update(batch)
         count += num_envs
-        total += x.float().double().sum().item()
-        total_sq += x.float().double().pow(2).sum().item()
+        seen = x.double()
+        total += seen.sum().item()
+        total_sq += seen.pow(2).sum().item()
         if (step + 1) % 100_000 == 0 or step + 1 == steps:
             mean = total / count
             rows.append({"frames": count, "seen_var": total_sq / count - mean ** 2,

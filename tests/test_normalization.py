@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv, VecNormV2
 
 from edail_trl.normalization import StableVecNorm
@@ -90,8 +91,6 @@ def test_float64_stats_observations_stay_float32_and_match_vecnormv2():
 def test_float64_stats_keep_an_update_that_float32_rounds_away():
     """One count-based update at 4M frames of a feature near 1.36 (FetchPush's goal x), by hand: the step of
     E[x] is 8 / (4e6 + 8) * (1.40 - 1.3632) = 7.36e-8, under one float32 ulp of 1.3632 (1.19e-7)."""
-    from tensordict import TensorDict
-
     loc0, true_var, count0, x = 1.3632, 8.33e-4, 4_000_000, 1.40
     steps = {}
     for dtype in (torch.float32, torch.float64):
@@ -109,8 +108,6 @@ def test_float64_stats_keep_an_update_that_float32_rounds_away():
 
 
 def test_shared_statistics_of_another_dtype_are_refused():
-    from tensordict import TensorDict
-
     stats = TensorDict(loc=TensorDict(observation=torch.zeros(3)), var=TensorDict(observation=torch.zeros(3)),
                        count=TensorDict(observation=torch.zeros((), dtype=torch.int64)))
     with pytest.raises(ValueError, match="shared statistics are .*float32.*expected torch.float64"):
