@@ -57,7 +57,13 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--scale", type=float, default=100.0, help="multiply the means (100: percent)")
     parser.add_argument("--digits", type=int, default=1)
     args = parser.parse_args(argv)
-    runs = [(run_name(p), window_means(read_rows(p), args.metric, args.window)) for p in args.runs]
+    rows = {p: read_rows(p) for p in args.runs}
+    runs = [(run_name(p), window_means(r, args.metric, args.window)) for p, r in rows.items()]
+    if not any(means for _, means in runs):
+        group = args.metric.split("/")[0] + "/"
+        logged = sorted({k for r in rows.values() for row in r for k in row if k.startswith(group)})
+        raise ValueError(f"no run logged the metric {args.metric!r}; their {group} metrics: "
+                         + (", ".join(logged) or "none"))
     table = markdown_table(runs, args.window, args.scale, args.digits)
     print(table)
     return table

@@ -394,9 +394,9 @@ def test_window_means_errors_name_the_problem(tmp_path):
         window_means.read_rows(tmp_path)
     with pytest.raises(ValueError, match="window must be positive, got 0"):
         window_means.window_means([], "m", 0)
-    (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "other": 1.0}) + "\n")
-    with pytest.raises(ValueError, match="no run logged the metric"):
-        window_means.main([str(tmp_path)])
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "disc/d_expert": 0.5, "train/x": 1.0}) + "\n")
+    with pytest.raises(ValueError, match="no run logged the metric 'disc/size'; their disc/ metrics: disc/d_expert$"):
+        window_means.main([str(tmp_path), "--metric", "disc/size"])
     # a live run's half-written last row is skipped; anything else that is not JSON is an error naming the line
     (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "m": 0.5}) + "\n" + '{"frames": 2, "m"')
     assert window_means.read_rows(tmp_path) == [{"frames": 1, "m": 0.5}]
