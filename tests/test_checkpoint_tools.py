@@ -2,7 +2,8 @@
 recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
 recipes/probe_push_failures.py (how FetchPush episodes fail), recipes/probe_action_sensitivity.py (how
 sharply D scores an action change), recipes/probe_support.py (what the support gate would refuse) and
-recipes/probe_success_values.py (the critic's values where episodes succeed)."""
+recipes/probe_success_values.py (the critic's values where episodes succeed) and recipes/probe_memorisation.py (D on the
+expert pairs a run trained on against held-out ones)."""
 from __future__ import annotations
 
 import dataclasses
@@ -25,12 +26,14 @@ from evaluate import summarise as summarise_evaluations  # noqa: E402
 from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
 from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
 from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
+from probe_memorisation import mean_d, memorisation, split_demos  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
 from probe_success_values import success_values  # noqa: E402
 from probe_support import probe as probe_support  # noqa: E402
 from probe_support import support_excess  # noqa: E402
 
+from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.transforms import ExploratorySplit  # noqa: E402
 
 
@@ -306,3 +309,37 @@ def test_success_values_reads_the_checkpoints_critic(final_checkpoint: Path, tmp
     torch.save({k: v for k, v in ckpt.items() if k != "critic"}, tmp_path / "bc.pt")
     with pytest.raises(ValueError, match="needs an adversarial run's checkpoint \\(with a 'critic'\\)"):
         success_values(tmp_path / "bc.pt", episodes=1)
+
+
+def test_memorisation_probe_holds_out_pairs_the_run_never_trained_on(final_checkpoint: Path) -> None:
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    cfg = Config.from_saved(ckpt["config"])
+    train_pairs, heldout = split_demos(cfg, heldout=300, seed=1)
+    n_total = load_demos(cfg.task).shape[0]
+    assert train_pairs.shape[0] == int(n_total * cfg.demo_fraction) and heldout.shape[0] == 300
+    assert not set(train_pairs["row"].tolist()) & set(heldout["row"].tolist())
+    assert torch.equal(train_pairs["observation"], subset_demos(load_demos(cfg.task), cfg.demo_fraction,
+                                                                 seed=cfg.seed)["observation"])
+    result = memorisation(ckpt, heldout=300, draws=2, seed=1)
+    assert result == memorisation(ckpt, heldout=300, draws=2, seed=1)  # seeded draws: reproducible
+    assert 0.0 < result["d_train"] < 1.0 and 0.0 < result["d_heldout"] < 1.0
+    assert result["gap"] == pytest.approx(result["d_train"] - result["d_heldout"])
+    assert result["n_heldout"] == 300.0
+
+
+def test_mean_d_averages_sigmoids_of_single_draws() -> None:
+    class Fixed(torch.nn.Module):  # logit = first observation feature + N(0, 1) noise
+        def forward(self, td):
+            return td.set("disc_logit", td["observation"][..., 0] + torch.randn(td.shape))
+
+    obs, act = torch.tensor([[0.0], [2.0]]), torch.zeros(2, 1)
+    torch.manual_seed(3)
+    expected = torch.stack([torch.sigmoid(obs[:, 0] + torch.randn(2)) for _ in range(4)]).mean(0)
+    assert torch.allclose(mean_d(Fixed(), obs, act, draws=4, seed=3), expected)
+
+
+def test_memorisation_probe_needs_held_out_pairs(final_checkpoint: Path) -> None:
+    ckpt = torch.load(final_checkpoint, weights_only=True)
+    ckpt["config"] = {**ckpt["config"], "demo_fraction": 1.0}
+    with pytest.raises(ValueError, match="demo_fraction 1.0 leaves no held-out pair"):
+        memorisation(ckpt, heldout=10)
