@@ -63,6 +63,25 @@ def test_unknown_task_lists_valid_names():
         assert name in str(err.value)
 
 
+def test_admissible_rule_of_fetchpush_reads_the_block_height():
+    from edail_trl.envs import admissible_rule
+
+    rule = admissible_rule("fetchpush")
+    env = make_env("fetchpush", num_envs=2, seed=0)
+    try:
+        td = env.rollout(5)
+    finally:
+        env.close()
+    assert rule(td["observation"]).all()  # a fresh episode's block rests on the table (z = 0.425)
+    fallen = td["observation"].clone()
+    fallen[..., 5] = 0.3
+    assert not rule(fallen).any()
+    assert admissible_rule("fetchpush-v4") is rule
+    with pytest.raises(ValueError, match="task 'hopper' has no admissible-state rule; tasks with one: "
+                                         "fetchpush, fetchpush-v4"):
+        admissible_rule("hopper")
+
+
 def test_batched_shapes():
     env = make_env("maze2d", num_envs=4, seed=0)
     try:

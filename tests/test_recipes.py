@@ -267,6 +267,38 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
         Config(explore_support_margin=-0.5)
 
 
+def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_path: Path) -> None:
+    """``explore_admissible``: ``imitation_update`` maps the batch's normalised observations back to raw ones
+    and the split admits only pairs the task's rule accepts (FetchPush: block on the table). With D saying
+    "exploratory" to all and the block of some pairs moved below the table, exactly those are refused."""
+    import torch
+    from edail_common.loop import env_vecnorm, imitation_update, raw_observation
+
+    from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
+
+    cfg = smoke(tmp_path, explore_admissible=True, reward_norm=False)
+    env, comps, batch = components_and_rollout(cfg)
+    try:
+        vecnorm = env_vecnorm(env)
+        loc, scale = (t["observation"] for t in vecnorm._get_loc_scale())
+        raw = batch["observation"].double() * scale + loc
+        assert torch.allclose(raw_observation(batch["observation"], vecnorm), raw)
+        fallen = torch.zeros(batch.shape, dtype=torch.bool)
+        fallen[0, 3:7] = fallen[1, 10] = True
+        z = (TABLE_TOP_Z - 0.05 - loc[BLOCK_Z_INDEX]) / scale[BLOCK_Z_INDEX]  # 5 cm below the table top
+        batch["observation"][..., BLOCK_Z_INDEX][fallen] = z.float()
+        comps.disc = lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), 10.0))
+        expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
+        imitation_update(cfg, comps, batch, expert, vecnorm)
+    finally:
+        env.close()
+    assert torch.equal(batch["exploratory"].squeeze(-1), ~fallen)
+    assert torch.equal(batch["admissible"], ~fallen)
+    with pytest.raises(ValueError, match="task 'maze2d' has no admissible-state rule; tasks with one: fetchpush"):
+        from edail_common.loop import build_components
+        build_components(dataclasses.replace(cfg, task="maze2d"), 6, 2, None)
+
+
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
                                     "edail-asym-only"])
 def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:

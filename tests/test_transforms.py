@@ -252,6 +252,20 @@ def test_split_support_errors():
         ExploratorySplit().update_support(torch.zeros(2, OBS))
 
 
+def test_split_admit_key_by_hand():
+    """With ``admit_key``, a pair is exploratory only where that bool entry is True ([*B] or [*B, 1]); without
+    the entry the split raises, naming the key."""
+    split = ExploratorySplit(tau_min=0.5, admit_key="admissible")
+    batch = batch_with_logits([4.0, 4.0, -4.0, 4.0])
+    batch["admissible"] = torch.tensor([True, False, True, True])
+    assert split(batch)["exploratory"].squeeze(-1).tolist() == [True, False, False, True]
+    assert split.contents()["observation"][:, 0].tolist() == [0.0, 3.0]
+    batch["admissible"] = torch.tensor([[False], [True], [True], [True]])
+    assert split(batch)["exploratory"].squeeze(-1).tolist() == [False, True, False, True]
+    with pytest.raises(KeyError, match="admit_key 'admissible' is not in the tensordict"):
+        split(batch_with_logits([4.0]))
+
+
 def test_split_errors():
     for bad in (0, -1, 2.5):
         with pytest.raises(ValueError, match="capacity must be a positive int"):

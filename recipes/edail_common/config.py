@@ -89,6 +89,9 @@ class Config:
     explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
                                             "per-feature box of normalised observations widened by this "
                                             "margin (0: off, the paper; docs/concepts.md deviation 20)")
+    explore_admissible: bool = _f(False, "a pair is exploratory only in states the task's admissible rule "
+                                         "accepts (fetchpush: block on the table; off: the paper; "
+                                         "docs/concepts.md deviation 21)")
     negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
                                "paper's pi_n, D < tau; it let the exploratory buffer lock onto off-table "
                                "FetchPush states, docs/results.md)", choices=("below_tau", "all"))

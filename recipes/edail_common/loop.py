@@ -28,7 +28,7 @@ from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
 from edail_trl.discriminators import DrawAveragedLogit, normalize_observation
-from edail_trl.envs import make_env, task_spec
+from edail_trl.envs import admissible_rule, make_env, task_spec
 from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
@@ -42,6 +42,7 @@ from .methods import METHODS, apply_method, build_discriminator
 from .run_io import MetricsRecord, load_checkpoint, log_metrics, make_logger, save_checkpoint
 
 OBS, ACT = "observation", "action"
+ADMISSIBLE = "admissible"  # the bool entry ExploratorySplit(admit_key=...) reads with --explore-admissible
 ENV_SEED_STRIDE = 7919  # envs are reseeded at each checkpoint boundary k with seed + k * stride
 
 
@@ -165,13 +166,24 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
     disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
+    if cfg.explore_admissible:
+        admissible_rule(cfg.task)  # fails here, before any frame, for a task without the rule
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
-                             support_margin=cfg.explore_support_margin or None)
+                             support_margin=cfg.explore_support_margin or None,
+                             admit_key=ADMISSIBLE if cfg.explore_admissible else None)
     reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
                               gamma=cfg.gamma)
     ppo = build_ppo(cfg, actor, critic)
     scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
+
+
+def raw_observation(obs: torch.Tensor, vecnorm: VecNormV2) -> torch.Tensor:
+    """Normalised observations back in raw units, ``obs * scale + loc`` in the statistics' dtype. An entry
+    clipped at ``obs_clip`` comes back at the clip's edge, which keeps its side of any threshold far from
+    the running mean."""
+    loc, scale = vecnorm.loc[OBS], vecnorm.scale[OBS]
+    return obs.to(loc.dtype) * scale + loc
 
 
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
@@ -203,6 +215,8 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
             if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
                 comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
                                                                  clip=cfg.obs_clip or None)[OBS])
+            if cfg.explore_admissible:  # the task's rule reads raw observations
+                batch.set(ADMISSIBLE, admissible_rule(cfg.task)(raw_observation(batch[OBS], vecnorm)))
             comps.split(batch)
         if comps.scorer is not comps.disc:
             comps.scorer(batch)
@@ -448,6 +462,8 @@ def train(cfg: Config) -> dict[str, float]:
                             "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
                             if cfg.exploratory else 0.0,
                             "disc/d_batch": d.mean().item(),
+                            **({"disc/inadmissible_fraction": 1.0 - batch[ADMISSIBLE].float().mean().item()}
+                               if cfg.exploratory and cfg.explore_admissible else {}),
                             "reward/mean": batch["next", "reward"].mean().item(),
                             "reward/std": batch["next", "reward"].std().item(),
                             "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})

@@ -245,6 +245,11 @@ class ExploratorySplit(Transform):
     Outside the expert data, D's score is an extrapolation, and a pair admitted there is then trained as a
     positive, which raises D there further (docs/concepts.md, deviation 20).
 
+    ``admit_key`` (an option the paper lacks; default None, off): a pair is exploratory only where the bool
+    entry ``admit_key`` (``[*B]`` or ``[*B, 1]``, written by the caller, e.g. from a task's
+    :func:`~edail_trl.envs.admissible_rule`) is True. It keeps states no expert can be in (a FetchPush block
+    fallen off the table) out of the positive class (docs/concepts.md, deviation 21).
+
     Keyword Args:
         tau_min: lower bound of ``tau``, in ``[0, 1]``. Default 0.9 (reference).
         capacity: FIFO size. Default 1024, the reference's (next to a ``#4096`` comment there).
@@ -257,6 +262,7 @@ class ExploratorySplit(Transform):
         support_margin: widening of the support box, in the observation's units; None (default) disables the
             support test.
         support_key: the entry tested against the support box. Default ``"observation"``.
+        admit_key: bool entry that must be True for a pair to be exploratory; None (default) disables it.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -273,6 +279,9 @@ class ExploratorySplit(Transform):
         >>> gated.update_support(torch.tensor([[0.0], [1.0]]))   # expert observations span [0, 1]
         >>> gated(batch)["exploratory"].squeeze(-1)               # observation 2.0 lies outside [-0.5, 1.5]
         tensor([False,  True, False])
+        >>> admitting = ExploratorySplit(tau_min=0.5, admit_key="admissible")
+        >>> admitting(batch.set("admissible", torch.tensor([True, False, True])))["exploratory"].squeeze(-1)
+        tensor([False, False,  True])
     """
 
     def __init__(
@@ -280,6 +289,7 @@ class ExploratorySplit(Transform):
         logit_key: NestedKey = "disc_logit", mask_key: NestedKey = "exploratory",
         pair_keys: list[NestedKey] | None = None, device: torch.device | str = "auto",
         support_margin: float | None = None, support_key: NestedKey = "observation",
+        admit_key: NestedKey | None = None,
     ) -> None:
         if not 0.0 <= tau_min <= 1.0:
             raise ValueError(f"tau_min must be in [0, 1], got {tau_min}.")
@@ -297,6 +307,7 @@ class ExploratorySplit(Transform):
         self._buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device))
         self.support_margin, self.support_key = support_margin, support_key
         self._support: tuple[torch.Tensor, torch.Tensor] | None = None  # (low, high), set by update_support
+        self.admit_key = admit_key
 
     @property
     def tau(self) -> float:
@@ -381,6 +392,12 @@ class ExploratorySplit(Transform):
         inside = self._in_support(tensordict)
         if inside is not None:
             mask = mask & inside.reshape(mask.shape)
+        if self.admit_key is not None:
+            admitted = tensordict.get(self.admit_key, None)
+            if admitted is None:
+                raise KeyError(f"ExploratorySplit: admit_key {self.admit_key!r} is not in the tensordict; write "
+                               "the bool admission mask there before splitting.")
+            mask = mask & admitted.to(torch.bool).reshape(mask.shape)
         self._push(tensordict, mask)
         return mask
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import torch
@@ -33,12 +33,18 @@ from edail_trl.envs._wrappers import FiniteObservationGuard
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """How to build one task: ``module.make_gym_env(**kwargs, init_noise=..., **options)``."""
+    """How to build one task: ``module.make_gym_env(**kwargs, init_noise=..., **options)``.
+
+    ``admissible`` names a function of ``module`` that maps raw observations ``[..., F]`` to a bool
+    ``[...]``: the states an expert demonstration can be in (e.g. FetchPush: the block on the table). Empty:
+    the task has no such rule. See :func:`admissible_rule`.
+    """
 
     module: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     end_on_success: bool = True
     description: str = ""
+    admissible: str = ""
 
 
 _REGISTRY: dict[str, TaskSpec] = {
@@ -47,12 +53,14 @@ _REGISTRY: dict[str, TaskSpec] = {
         {"variant": "drail"},
         True,
         "DRAIL FetchPush protocol: 16-d obs, 3-d action, 60 steps, ends at first success",
+        admissible="block_on_table",
     ),
     "fetchpush-v4": TaskSpec(
         "edail_trl.envs.fetch_push",
         {"variant": "v4"},
         False,
         "gymnasium-robotics FetchPush-v4: 28-d obs, 4-d action, 50 steps, sticky success",
+        admissible="block_on_table",
     ),
     "maze2d": TaskSpec(
         "edail_trl.envs.maze",
@@ -77,6 +85,24 @@ def task_spec(task: str) -> TaskSpec:
         return _REGISTRY[task]
     except (KeyError, TypeError):
         raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}") from None
+
+
+def admissible_rule(task: str) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The ``admissible`` rule of ``task`` (raw observations ``[..., F]`` -> bool ``[...]``).
+
+    >>> import torch
+    >>> rule = admissible_rule("fetchpush")
+    >>> rule(torch.zeros(2, 16)).tolist()   # block height 0: fallen off the table
+    [False, False]
+
+    Raises:
+        ValueError: the task has no such rule.
+    """
+    spec = task_spec(task)
+    if not spec.admissible:
+        with_rule = [name for name, s in _REGISTRY.items() if s.admissible]
+        raise ValueError(f"task {task!r} has no admissible-state rule; tasks with one: {', '.join(with_rule)}")
+    return getattr(importlib.import_module(spec.module), spec.admissible)
 
 
 def make_gym_env(task: str, *, init_noise: float = 0.0, **options) -> gym.Env:
@@ -121,4 +147,4 @@ def make_env(
     return wrap_gym(factory, num_envs=num_envs, seed=seed, device=device, vectorization=vectorization)
 
 
-__all__ = ["TASKS", "TaskSpec", "make_env", "make_gym_env", "task_spec"]
+__all__ = ["TASKS", "TaskSpec", "admissible_rule", "make_env", "make_gym_env", "task_spec"]

@@ -30,6 +30,7 @@ from itertools import combinations
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
 from gymnasium_robotics.utils import rotations
 
@@ -39,6 +40,9 @@ DRAIL_ID = "edail/FetchPushDRAIL-v0"
 V4_ID = "edail/FetchPushFlat-v4"
 DRAIL_MAX_STEPS = 60
 V4_MAX_STEPS = 50
+
+BLOCK_Z_INDEX = 5  # the block's height in both variants' observations (object position is entries 3:6)
+TABLE_TOP_Z = 0.4  # the table's top; the block rests at z = 0.425, lower means it fell off
 
 # goal_prox custom_push.py constants
 _OFFSET = 0.10
@@ -161,6 +165,17 @@ class V4FetchPushEnv(MujocoFetchPushEnv):
             self._utils.set_joint_qpos(self.model, self.data, "object0:joint", qpos)
             self._mujoco.mj_forward(self.model, self.data)
         return ok
+
+
+def block_on_table(observation: torch.Tensor) -> torch.Tensor:
+    """``True`` where the block of a raw (unnormalised) observation ``[..., F]`` is not below the table top:
+    the states an expert demonstration can be in. The task's ``admissible`` rule (``TaskSpec``).
+
+    >>> import torch
+    >>> block_on_table(torch.tensor([[0, 0, 0, 0, 0, 0.425], [0, 0, 0, 0, 0, 0.1]]))
+    tensor([ True, False])
+    """
+    return observation[..., BLOCK_Z_INDEX] >= TABLE_TOP_Z
 
 
 def _flat_drail(obs: dict) -> np.ndarray:
