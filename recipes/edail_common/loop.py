@@ -180,8 +180,9 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
 
 def raw_observation(obs: torch.Tensor, vecnorm: VecNormV2) -> torch.Tensor:
     """Normalised observations back in raw units, ``obs * scale + loc`` in the statistics' dtype. An entry
-    clipped at ``obs_clip`` comes back at the clip's edge, which keeps its side of any threshold far from
-    the running mean."""
+    clipped at ``obs_clip`` comes back at the clip's edge, ``loc ± obs_clip · scale``: exact for a threshold
+    nearer the mean than that (FetchPush's table top is 2.5 cm below the resting block; the block height's
+    scale is a few cm once blocks have fallen, and with no fall yet there is nothing to refuse)."""
     loc, scale = vecnorm.loc[OBS], vecnorm.scale[OBS]
     return obs.to(loc.dtype) * scale + loc
 
