@@ -35,9 +35,10 @@ from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.discriminators import normalize_observation  # noqa: E402
+from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z  # noqa: E402
 from edail_trl.normalization import StableVecNorm  # noqa: E402
 
-BLOCK_Z, TABLE_Z = 5, 0.4  # observation entry of the block's height; below this the block is off the table
+BLOCK_Z, TABLE_Z = BLOCK_Z_INDEX, TABLE_TOP_Z  # the block's height entry; below the table top it fell off
 
 
 def _vecnorm(ckpt: dict) -> StableVecNorm:
