@@ -143,6 +143,7 @@ class Components:
     reward: AsymmetricReward
     ppo: PPOUpdater
     scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
+    admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
 
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
@@ -166,8 +167,7 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
     disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
-    if cfg.explore_admissible:
-        admissible_rule(cfg.task)  # fails here, before any frame, for a task without the rule
+    admissible = admissible_rule(cfg.task) if cfg.explore_admissible else None  # fails before any frame
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
                              support_margin=cfg.explore_support_margin or None,
                              admit_key=ADMISSIBLE if cfg.explore_admissible else None)
@@ -175,7 +175,7 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
                               gamma=cfg.gamma)
     ppo = build_ppo(cfg, actor, critic)
     scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
-    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer)
+    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer, admissible)
 
 
 def raw_observation(obs: torch.Tensor, vecnorm: VecNormV2) -> torch.Tensor:
@@ -216,8 +216,8 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
             if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
                 comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
                                                                  clip=cfg.obs_clip or None)[OBS])
-            if cfg.explore_admissible:  # the task's rule reads raw observations
-                batch.set(ADMISSIBLE, admissible_rule(cfg.task)(raw_observation(batch[OBS], vecnorm)))
+            if comps.admissible is not None:  # the task's rule reads raw observations
+                batch.set(ADMISSIBLE, comps.admissible(raw_observation(batch[OBS], vecnorm)))
             comps.split(batch)
         if comps.scorer is not comps.disc:
             comps.scorer(batch)
