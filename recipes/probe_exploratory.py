@@ -33,8 +33,8 @@ from edail_common.config import Config  # noqa: E402
 from edail_common.methods import METHODS, build_discriminator  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
+from edail_trl import denormalize_observation, normalize_observation  # noqa: E402
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
-from edail_trl.discriminators import normalize_observation  # noqa: E402
 from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z  # noqa: E402
 from edail_trl.normalization import StableVecNorm  # noqa: E402
 
@@ -67,10 +67,9 @@ def normalise(obs: torch.Tensor, ckpt: dict) -> torch.Tensor:
 
 
 def denormalise(z: torch.Tensor, ckpt: dict) -> torch.Tensor:
-    """Normalised observations back to raw ones with the checkpoint's statistics (an entry clipped at
-    ``obs_clip`` comes back at the clip's edge, not at its raw value)."""
-    loc, scale = normaliser(ckpt)
-    return z * scale + loc
+    """Normalised observations back to raw ones with the checkpoint's statistics (``denormalize_observation``;
+    an entry clipped at ``obs_clip`` comes back at the clip's edge, not at its raw value)."""
+    return denormalize_observation(TensorDict(observation=z, batch_size=z.shape[:-1]), _vecnorm(ckpt))["observation"]
 
 
 def buffer_pairs(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:

@@ -3,14 +3,12 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import VecNormV2
 
 import edail_trl.discriminators as discriminators
 from edail_trl.discriminators import (
     DiffAILDiscriminator, DiffusionDiscriminator, DrawAveragedLogit, MLPLogitDiscriminator, diffail_logit,
-    drail_logit, normalize_observation,
+    drail_logit,
 )
-from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 
 torch.set_num_threads(1)
@@ -146,56 +144,6 @@ def test_mlp_logit_discriminator_is_the_mlp_on_the_concatenation():
     td = pairs(4)
     expected = disc.net(torch.cat([td["observation"], td["action"]], -1))
     assert torch.equal(disc(td)["disc_logit"], expected)
-
-
-def _vecnorm(samples):
-    vn = VecNormV2(in_keys=["observation"], decay=0.9, reduce_batch_dims=True)
-    for s in samples:
-        vn._step(TensorDict(), TensorDict(observation=s, batch_size=[s.shape[0]]))
-    return vn
-
-
-def test_normalize_observation_matches_the_env_normaliser():
-    torch.manual_seed(0)
-    vn = _vecnorm([torch.randn(4, 3) * 2 + 1 for _ in range(5)])
-    raw = torch.randn(6, 3)
-    expert = TensorDict(observation=raw, action=torch.randn(6, 2), next=TensorDict(observation=raw + 1,
-                                                                                 batch_size=[6]), batch_size=[6])
-    out = normalize_observation(expert, vn)
-    vn.freeze()  # the env's own normalisation of the same data, without a stats update
-    env_normed = vn._step(TensorDict(), TensorDict(observation=raw.clone(), batch_size=[6]))["observation"]
-    assert torch.allclose(out["observation"], env_normed, atol=1e-6)
-    assert torch.allclose(out["next", "observation"], (raw + 1 - vn.loc["observation"]) / vn.scale["observation"])
-    assert torch.equal(expert["observation"], raw) and torch.equal(out["action"], expert["action"])
-    clipped = normalize_observation(TensorDict(observation=raw * 100, batch_size=[6]), vn, clip=2.0)
-    assert clipped["observation"].abs().max() <= 2.0
-
-
-def test_normalize_observation_is_bit_identical_to_a_float64_count_based_env_normaliser():
-    """The recipes' normaliser (StableVecNorm, float64 statistics, decay 1): expert data and the env's observations
-    of the same state are normalised in the same precision, so they agree exactly, not to float32 rounding."""
-    torch.manual_seed(0)
-    vn = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    for _ in range(5):
-        vn._step(TensorDict(), TensorDict(observation=torch.randn(4, 3) * 0.03 + 1.36, batch_size=[4]))
-    raw = torch.randn(6, 3) * 0.03 + 1.36
-    out = normalize_observation(TensorDict(observation=raw, batch_size=[6]), vn)
-    vn.freeze()
-    env_normed = vn._step(TensorDict(), TensorDict(observation=raw.clone(), batch_size=[6]))["observation"]
-    assert out["observation"].dtype == torch.float32
-    assert torch.equal(out["observation"], env_normed)
-
-
-def test_normalize_observation_errors():
-    with pytest.raises(RuntimeError, match="no statistics yet"):
-        normalize_observation(pairs(2), VecNormV2(in_keys=["observation"]))
-    vn = _vecnorm([torch.randn(4, 3)])
-    with pytest.raises(KeyError, match="none of the VecNormV2 keys"):
-        normalize_observation(TensorDict(obs=torch.randn(2, 3), batch_size=[2]), vn)
-    per_env = VecNormV2(in_keys=["observation"], reduce_batch_dims=False)
-    per_env._step(TensorDict(), TensorDict(observation=torch.randn(4, 3), batch_size=[4]))
-    with pytest.raises(ValueError, match="reduce_batch_dims=True"):
-        normalize_observation(pairs(2), per_env)
 
 
 def test_common_noise_cancels_the_shared_draw_noise() -> None:

@@ -7,7 +7,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv, VecNormV2
 
-from edail_trl.normalization import StableVecNorm
+import edail_trl.discriminators as discriminators
+from edail_trl.normalization import StableVecNorm, denormalize_observation, normalize_observation
 
 
 def _env(norm_cls, seed=0, **kwargs):
@@ -114,3 +115,93 @@ def test_shared_statistics_of_another_dtype_are_refused():
         StableVecNorm(in_keys=["observation"], reduce_batch_dims=True, shared_data=stats)
     with pytest.raises(ValueError, match="stats_dtype must be a floating dtype"):
         StableVecNorm(in_keys=["observation"], stats_dtype=torch.int64)
+
+
+def _obs(n, dim=3):
+    return TensorDict(observation=torch.randn(n, dim), batch_size=[n])
+
+
+def _vecnorm(samples):
+    vn = VecNormV2(in_keys=["observation"], decay=0.9, reduce_batch_dims=True)
+    for s in samples:
+        vn._step(TensorDict(), TensorDict(observation=s, batch_size=[s.shape[0]]))
+    return vn
+
+
+def test_normalize_observation_matches_the_env_normaliser():
+    torch.manual_seed(0)
+    vn = _vecnorm([torch.randn(4, 3) * 2 + 1 for _ in range(5)])
+    raw = torch.randn(6, 3)
+    expert = TensorDict(observation=raw, action=torch.randn(6, 2), next=TensorDict(observation=raw + 1,
+                                                                                 batch_size=[6]), batch_size=[6])
+    out = normalize_observation(expert, vn)
+    vn.freeze()  # the env's own normalisation of the same data, without a stats update
+    env_normed = vn._step(TensorDict(), TensorDict(observation=raw.clone(), batch_size=[6]))["observation"]
+    assert torch.allclose(out["observation"], env_normed, atol=1e-6)
+    assert torch.allclose(out["next", "observation"], (raw + 1 - vn.loc["observation"]) / vn.scale["observation"])
+    assert torch.equal(expert["observation"], raw) and torch.equal(out["action"], expert["action"])
+    clipped = normalize_observation(TensorDict(observation=raw * 100, batch_size=[6]), vn, clip=2.0)
+    assert clipped["observation"].abs().max() <= 2.0
+
+
+def test_normalize_observation_is_bit_identical_to_a_float64_count_based_env_normaliser():
+    """The recipes' normaliser (StableVecNorm, float64 statistics, decay 1): expert data and the env's observations
+    of the same state are normalised in the same precision, so they agree exactly, not to float32 rounding."""
+    torch.manual_seed(0)
+    vn = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
+    for _ in range(5):
+        vn._step(TensorDict(), TensorDict(observation=torch.randn(4, 3) * 0.03 + 1.36, batch_size=[4]))
+    raw = torch.randn(6, 3) * 0.03 + 1.36
+    out = normalize_observation(TensorDict(observation=raw, batch_size=[6]), vn)
+    vn.freeze()
+    env_normed = vn._step(TensorDict(), TensorDict(observation=raw.clone(), batch_size=[6]))["observation"]
+    assert out["observation"].dtype == torch.float32
+    assert torch.equal(out["observation"], env_normed)
+
+
+def test_normalize_observation_errors():
+    with pytest.raises(RuntimeError, match="no statistics yet"):
+        normalize_observation(_obs(2), VecNormV2(in_keys=["observation"]))
+    vn = _vecnorm([torch.randn(4, 3)])
+    with pytest.raises(KeyError, match="none of the VecNormV2 keys"):
+        normalize_observation(TensorDict(obs=torch.randn(2, 3), batch_size=[2]), vn)
+    per_env = VecNormV2(in_keys=["observation"], reduce_batch_dims=False)
+    per_env._step(TensorDict(), TensorDict(observation=torch.randn(4, 3), batch_size=[4]))
+    with pytest.raises(ValueError, match="reduce_batch_dims=True"):
+        normalize_observation(_obs(2), per_env)
+
+
+def test_denormalize_observation_inverts_normalize_observation():
+    """Raw -> normalised -> raw gives the raw values back (root and "next"), in the input's dtype; a clipped entry
+    comes back at the clip's edge ``loc +- clip * scale``."""
+    torch.manual_seed(0)
+    vn = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
+    for _ in range(5):
+        vn._step(TensorDict(), TensorDict(observation=torch.randn(4, 3) * 0.03 + 1.36, batch_size=[4]))
+    raw = torch.randn(6, 3) * 0.03 + 1.36
+    raw[0, 0] = 100.0  # far outside: clipped at +10
+    td = TensorDict(observation=raw, next=TensorDict(observation=raw + 0.01, batch_size=[6]), batch_size=[6])
+    back = denormalize_observation(normalize_observation(td, vn, clip=10.0), vn)
+    loc, scale = vn.loc["observation"], vn.scale["observation"]
+    assert back["observation"].dtype == torch.float32
+    assert torch.allclose(back["observation"][1:], raw[1:], atol=1e-6)
+    assert torch.allclose(back["next", "observation"][1:], raw[1:] + 0.01, atol=1e-6)
+    assert back["observation"][0, 0].item() == pytest.approx((loc[0] + 10.0 * scale[0]).item(), abs=1e-6)
+    z = torch.tensor([[0.0, 1.0, -1.0]])  # hand-computed: loc, loc + scale, loc - scale
+    out = denormalize_observation(TensorDict(observation=z, batch_size=[1]), vn)["observation"][0]
+    assert torch.allclose(out.double(), torch.stack([loc[0], loc[1] + scale[1], loc[2] - scale[2]]), atol=1e-6)
+
+
+def test_denormalize_observation_reads_out_keys_and_writes_in_keys():
+    vn = VecNormV2(in_keys=["observation"], out_keys=["observation_norm"], decay=0.9, reduce_batch_dims=True)
+    vn._step(TensorDict(), TensorDict(observation=torch.tensor([[1.0], [3.0]]), batch_size=[2]))
+    out = denormalize_observation(TensorDict(observation_norm=torch.tensor([[0.0]]), batch_size=[1]), vn)
+    assert torch.allclose(out["observation"], vn.loc["observation"]) and "observation_norm" in out.keys()
+    with pytest.raises(KeyError, match=r"denormalize_observation: none of the VecNormV2 keys \['observation_norm'\]"):
+        denormalize_observation(_obs(1, 1), vn)
+    with pytest.raises(RuntimeError, match="denormalize_observation: the VecNormV2 has no statistics yet"):
+        denormalize_observation(_obs(1, 1), VecNormV2(in_keys=["observation"]))
+
+
+def test_normalize_observation_is_still_importable_from_discriminators():
+    assert discriminators.normalize_observation is normalize_observation

@@ -272,7 +272,7 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     and the split admits only pairs the task's rule accepts (FetchPush: block on the table). With D saying
     "exploratory" to all and the block of some pairs moved below the table, exactly those are refused."""
     import torch
-    from edail_common.loop import env_vecnorm, imitation_update, raw_observation
+    from edail_common.loop import env_vecnorm, imitation_update
 
     from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
 
@@ -281,8 +281,6 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     try:
         vecnorm = env_vecnorm(env)
         loc, scale = (t["observation"] for t in vecnorm._get_loc_scale())
-        raw = batch["observation"].double() * scale + loc
-        assert torch.allclose(raw_observation(batch["observation"], vecnorm), raw)
         fallen = torch.zeros(batch.shape, dtype=torch.bool)
         fallen[0, 3:7] = fallen[1, 10] = True
         z = (TABLE_TOP_Z - 0.05 - loc[BLOCK_Z_INDEX]) / scale[BLOCK_Z_INDEX]  # 5 cm below the table top

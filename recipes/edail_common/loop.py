@@ -26,8 +26,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
+from edail_trl import denormalize_observation, normalize_observation
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
-from edail_trl.discriminators import DrawAveragedLogit, normalize_observation
+from edail_trl.discriminators import DrawAveragedLogit
 from edail_trl.envs import admissible_rule, make_env, task_spec
 from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
@@ -178,15 +179,6 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer, admissible)
 
 
-def raw_observation(obs: torch.Tensor, vecnorm: VecNormV2) -> torch.Tensor:
-    """Normalised observations back in raw units, ``obs * scale + loc`` in the statistics' dtype. An entry
-    clipped at ``obs_clip`` comes back at the clip's edge, ``loc ± obs_clip · scale``: exact for a threshold
-    nearer the mean than that (FetchPush's table top is 2.5 cm below the resting block; the block height's
-    scale is a few cm once blocks have fallen, and with no fall yet there is nothing to refuse)."""
-    loc, scale = vecnorm.loc[OBS], vecnorm.scale[OBS]
-    return obs.to(loc.dtype) * scale + loc
-
-
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
     """How the PPO update of the batch that brings the run to ``frames`` treats successes
     (``PPOUpdater.bootstrap_success``): ``cfg.bootstrap_success`` until ``cfg.bootstrap_success_until`` frames
@@ -217,7 +209,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
                 comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
                                                                  clip=cfg.obs_clip or None)[OBS])
             if comps.admissible is not None:  # the task's rule reads raw observations
-                batch.set(ADMISSIBLE, comps.admissible(raw_observation(batch[OBS], vecnorm)))
+                batch.set(ADMISSIBLE, comps.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
             comps.split(batch)
         if comps.scorer is not comps.disc:
             comps.scorer(batch)

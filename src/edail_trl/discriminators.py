@@ -27,11 +27,12 @@ import math
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, dispatch
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey
 from torch import nn
 
 from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_bar, q_sample, sample_timesteps
 from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser
+from edail_trl.normalization import normalize_observation  # re-exported: it was defined here before
 
 __all__ = [
     "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator", "DrawAveragedLogit",
@@ -314,71 +315,3 @@ class DrawAveragedLogit(TensorDictModuleBase):
         total = sum(self.module(inputs.copy()).get(key) for _ in range(self.num_draws))
         tensordict.set(key, total / self.num_draws)
         return tensordict
-
-
-def normalize_observation(
-    tensordict: TensorDictBase, vecnorm: nn.Module, *, clip: float | None = None
-) -> TensorDictBase:
-    """Normalises expert data with a live ``VecNormV2``'s statistics, without updating them.
-
-    For every ``(in_key, out_key)`` of ``vecnorm`` whose ``in_key`` is in ``tensordict`` (at the root and/or
-    under ``"next"``), writes ``(x - vecnorm.loc[in_key]) / vecnorm.scale[in_key]`` (optionally clipped to
-    ``[-clip, clip]``, to mirror a ``ClipTransform`` placed after the ``VecNormV2``) to ``out_key``. Returns a
-    shallow copy; ``tensordict`` itself is not modified.
-
-    Args:
-        tensordict: expert data, e.g. a batch with ``observation`` and ``("next", "observation")``.
-        vecnorm: the env's ``VecNormV2`` (stateful), already initialised by a reset / step.
-
-    Keyword Args:
-        clip: optional symmetric clip of the normalised values.
-
-    .. note:: Build the env's normaliser with ``VecNormV2(..., reduce_batch_dims=True)``. Without it a batched
-        env keeps one set of statistics *per env* (``loc`` of shape ``[n_envs, obs_dim]``), which neither
-        matches the reference (one shared running mean/std) nor defines how to normalise expert data.
-
-    Raises:
-        RuntimeError: the ``VecNormV2`` has no statistics yet.
-        ValueError: the statistics are per env (``reduce_batch_dims=False`` on a batched env).
-        KeyError: none of ``vecnorm.in_keys`` is in ``tensordict``.
-
-    Examples:
-        >>> from tensordict import TensorDict
-        >>> from torchrl.envs import VecNormV2
-        >>> vn = VecNormV2(in_keys=["observation"], decay=0.99, reduce_batch_dims=True)
-        >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[1.0], [3.0]]), batch_size=[2]))
-        >>> expert = TensorDict(observation=torch.tensor([[2.0]]), batch_size=[1])
-        >>> out = normalize_observation(expert, vn)
-        >>> torch.allclose(out["observation"], (2.0 - vn.loc["observation"]) / vn.scale["observation"])
-        True
-    """
-    if not bool(getattr(vecnorm, "initialized", True)):
-        raise RuntimeError(
-            "normalize_observation: the VecNormV2 has no statistics yet; reset/step the env once first."
-        )
-    loc, scale = vecnorm.loc, vecnorm.scale
-    if loc.batch_size:
-        raise ValueError(
-            f"normalize_observation: the VecNormV2 keeps per-env statistics (batch {tuple(loc.batch_size)}); "
-            "build it with reduce_batch_dims=True so that one set of statistics is shared by all envs."
-        )
-    out = tensordict.copy()
-    found = False
-    for in_key, out_key in zip(vecnorm.in_keys, vecnorm.out_keys):
-        for src, dst in ((in_key, out_key), (unravel_key(("next", in_key)), unravel_key(("next", out_key)))):
-            value = tensordict.get(src, None)
-            if value is None:
-                continue
-            found = True
-            # in the statistics' dtype (float64 for StableVecNorm), cast back like the env's own normalisation
-            device = value.device
-            normed = ((value - loc.get(in_key).to(device)) / scale.get(in_key).to(device)).to(value.dtype)
-            if clip is not None:
-                normed = normed.clamp(-clip, clip)
-            out.set(dst, normed)
-    if not found:
-        raise KeyError(
-            f"normalize_observation: none of the VecNormV2 keys {vecnorm.in_keys} is in the tensordict "
-            f"(keys: {list(tensordict.keys(True, True))})."
-        )
-    return out

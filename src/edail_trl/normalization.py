@@ -49,9 +49,11 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import unravel_key
+from torch import nn
 from torchrl.envs import VecNormV2
 
-__all__ = ["StableVecNorm"]
+__all__ = ["StableVecNorm", "denormalize_observation", "normalize_observation"]
 
 
 def _bias_correction(vecnorm: VecNormV2, count: TensorDictBase, like: TensorDictBase):
@@ -135,3 +137,116 @@ class StableVecNorm(VecNormV2):
         correction = _bias_correction(self, count, loc)
         var = (mean_sq - loc.pow(2)).clamp_min(0.0) / correction
         return loc / correction, var.sqrt().clamp_min(self.eps)
+
+
+def _shared_statistics(vecnorm: nn.Module, caller: str) -> tuple[TensorDictBase, TensorDictBase]:
+    """``(loc, scale)`` of a live ``VecNormV2``, checked to exist and to be shared by all envs."""
+    if not bool(getattr(vecnorm, "initialized", True)):
+        raise RuntimeError(f"{caller}: the VecNormV2 has no statistics yet; reset/step the env once first.")
+    loc, scale = vecnorm.loc, vecnorm.scale
+    if loc.batch_size:
+        raise ValueError(
+            f"{caller}: the VecNormV2 keeps per-env statistics (batch {tuple(loc.batch_size)}); "
+            "build it with reduce_batch_dims=True so that one set of statistics is shared by all envs."
+        )
+    return loc, scale
+
+
+def _map_keys(tensordict: TensorDictBase, vecnorm: nn.Module, caller: str, fn, *, inverse: bool) -> TensorDictBase:
+    """A shallow copy of ``tensordict`` with ``fn(value, stats_key)`` written for every ``(in_key, out_key)`` of
+    ``vecnorm`` present at the root and/or under ``"next"``: read ``in_key``, write ``out_key`` (the reverse
+    when ``inverse``). Raises a KeyError when no key is present."""
+    out, found = tensordict.copy(), False
+    for in_key, out_key in zip(vecnorm.in_keys, vecnorm.out_keys):
+        read, write = (out_key, in_key) if inverse else (in_key, out_key)
+        for src, dst in ((read, write), (unravel_key(("next", read)), unravel_key(("next", write)))):
+            value = tensordict.get(src, None)
+            if value is not None:
+                found = True
+                out.set(dst, fn(value, in_key))
+    if not found:
+        keys = vecnorm.out_keys if inverse else vecnorm.in_keys
+        raise KeyError(
+            f"{caller}: none of the VecNormV2 keys {keys} is in the tensordict "
+            f"(keys: {list(tensordict.keys(True, True))})."
+        )
+    return out
+
+
+def normalize_observation(
+    tensordict: TensorDictBase, vecnorm: nn.Module, *, clip: float | None = None
+) -> TensorDictBase:
+    """Normalises expert data with a live ``VecNormV2``'s statistics, without updating them.
+
+    For every ``(in_key, out_key)`` of ``vecnorm`` whose ``in_key`` is in ``tensordict`` (at the root and/or
+    under ``"next"``), writes ``(x - vecnorm.loc[in_key]) / vecnorm.scale[in_key]`` (optionally clipped to
+    ``[-clip, clip]``, to mirror a ``ClipTransform`` placed after the ``VecNormV2``) to ``out_key``, computed in
+    the statistics' dtype (float64 for :class:`StableVecNorm`) and returned in the input's, as the env's own
+    normalisation does. Returns a shallow copy; ``tensordict`` itself is not modified.
+
+    Args:
+        tensordict: expert data, e.g. a batch with ``observation`` and ``("next", "observation")``.
+        vecnorm: the env's ``VecNormV2`` (stateful), already initialised by a reset / step.
+
+    Keyword Args:
+        clip: optional symmetric clip of the normalised values.
+
+    .. note:: Build the env's normaliser with ``VecNormV2(..., reduce_batch_dims=True)``. Without it a batched
+        env keeps one set of statistics *per env* (``loc`` of shape ``[n_envs, obs_dim]``), which neither
+        matches the reference (one shared running mean/std) nor defines how to normalise expert data.
+
+    Raises:
+        RuntimeError: the ``VecNormV2`` has no statistics yet.
+        ValueError: the statistics are per env (``reduce_batch_dims=False`` on a batched env).
+        KeyError: none of ``vecnorm.in_keys`` is in ``tensordict``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import VecNormV2
+        >>> vn = VecNormV2(in_keys=["observation"], decay=0.99, reduce_batch_dims=True)
+        >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[1.0], [3.0]]), batch_size=[2]))
+        >>> expert = TensorDict(observation=torch.tensor([[2.0]]), batch_size=[1])
+        >>> out = normalize_observation(expert, vn)
+        >>> torch.allclose(out["observation"], (2.0 - vn.loc["observation"]) / vn.scale["observation"])
+        True
+    """
+    loc, scale = _shared_statistics(vecnorm, "normalize_observation")
+
+    def normalise(value: torch.Tensor, key) -> torch.Tensor:
+        device = value.device
+        normed = ((value - loc.get(key).to(device)) / scale.get(key).to(device)).to(value.dtype)
+        return normed if clip is None else normed.clamp(-clip, clip)
+
+    return _map_keys(tensordict, vecnorm, "normalize_observation", normalise, inverse=False)
+
+
+def denormalize_observation(tensordict: TensorDictBase, vecnorm: nn.Module) -> TensorDictBase:
+    """The inverse of :func:`normalize_observation`: normalised observations back in raw units.
+
+    For every ``(in_key, out_key)`` of ``vecnorm`` whose ``out_key`` is in ``tensordict`` (root and/or
+    ``"next"``), writes ``z * vecnorm.scale[in_key] + vecnorm.loc[in_key]`` to ``in_key``, computed in the
+    statistics' dtype and returned in the input's. An entry that was clipped comes back at the clip's edge,
+    ``loc ± clip · scale``, not at its raw value: exact for a threshold nearer the mean than that. Use it to
+    test raw-unit conditions (a block below the table top) on collected, normalised batches.
+
+    Raises:
+        RuntimeError, ValueError: as :func:`normalize_observation`.
+        KeyError: none of ``vecnorm.out_keys`` is in ``tensordict``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import VecNormV2
+        >>> vn = VecNormV2(in_keys=["observation"], decay=0.99, reduce_batch_dims=True)
+        >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[1.0], [3.0]]), batch_size=[2]))
+        >>> raw = TensorDict(observation=torch.tensor([[2.0]]), batch_size=[1])
+        >>> back = denormalize_observation(normalize_observation(raw, vn), vn)
+        >>> torch.allclose(back["observation"], raw["observation"])
+        True
+    """
+    loc, scale = _shared_statistics(vecnorm, "denormalize_observation")
+
+    def denormalise(value: torch.Tensor, key) -> torch.Tensor:
+        device = value.device
+        return (value.to(scale.get(key).dtype) * scale.get(key).to(device) + loc.get(key).to(device)).to(value.dtype)
+
+    return _map_keys(tensordict, vecnorm, "denormalize_observation", denormalise, inverse=True)
