@@ -274,6 +274,7 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     import torch
     from edail_common.loop import env_vecnorm, imitation_update
 
+    from edail_trl import denormalize_observation
     from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
 
     cfg = smoke(tmp_path, explore_admissible=True, reward_norm=False)
@@ -281,6 +282,9 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     try:
         vecnorm = env_vecnorm(env)
         loc, scale = (t["observation"] for t in vecnorm._get_loc_scale())
+        raw = batch["observation"].double() * scale + loc  # what the rule must read: raw units
+        back = denormalize_observation(batch.select("observation"), vecnorm)["observation"]
+        assert back.dtype == torch.float32 and torch.allclose(back.double(), raw)
         fallen = torch.zeros(batch.shape, dtype=torch.bool)
         fallen[0, 3:7] = fallen[1, 10] = True
         z = (TABLE_TOP_Z - 0.05 - loc[BLOCK_Z_INDEX]) / scale[BLOCK_Z_INDEX]  # 5 cm below the table top

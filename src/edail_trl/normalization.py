@@ -246,7 +246,7 @@ def denormalize_observation(tensordict: TensorDictBase, vecnorm: nn.Module) -> T
     loc, scale = _shared_statistics(vecnorm, "denormalize_observation")
 
     def denormalise(value: torch.Tensor, key) -> torch.Tensor:
-        device = value.device
-        return (value.to(scale.get(key).dtype) * scale.get(key).to(device) + loc.get(key).to(device)).to(value.dtype)
+        device = value.device  # float32 * float64 statistics promotes to float64, as in normalise
+        return (value * scale.get(key).to(device) + loc.get(key).to(device)).to(value.dtype)
 
     return _map_keys(tensordict, vecnorm, "denormalize_observation", denormalise, inverse=True)
