@@ -11,6 +11,7 @@ CONFIG = Config(
     task="antreach", total_frames=10_000_000, demo_fraction=0.01,
     disc_hidden=1024, disc_depth=3, disc_lr=1e-3, bias=0.4, reward_norm=True,
     ppo_hidden=256, ppo_epochs=10, entropy_coeff=1e-3,
+    bootstrap_truncation=True,  # the reference's TimeLimit is the outermost wrapper: TimeLimitMask bootstraps
 )
 
 if __name__ == "__main__":

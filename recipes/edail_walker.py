@@ -9,6 +9,7 @@ CONFIG = Config(
     task="walker", total_frames=10_000_000, demo_fraction=0.01,
     disc_hidden=1024, disc_depth=3, disc_lr=1e-4, bias=3.0, reward_norm=True,
     ppo_hidden=64, ppo_epochs=4, entropy_coeff=1e-3,
+    bootstrap_truncation=True,  # the reference's TimeLimit is the outermost wrapper: TimeLimitMask bootstraps
 )
 
 if __name__ == "__main__":

@@ -47,7 +47,7 @@ def test_sigint_saves_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
 
 
 def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path: Path) -> None:
-    flags = ("--total-frames", "3072", "--checkpoint-interval", "1024")
+    flags = ("--total-frames", "3072", "--checkpoint-interval", "1024", "--reset-at-checkpoint", "true")
     ref = launch(tmp_path / "ref", *flags)
     killed = launch(tmp_path / "killed", *flags)
     run = tmp_path / "killed" / "edail_fetchpush_0.01_s0"

@@ -66,9 +66,10 @@ def test_other_recipes_smoke(tmp_path: Path, recipe: str) -> None:
 
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
-    # tau_min = 0: every agent pair is exploratory, so the checkpoint holds a non-empty buffer to restore
+    # tau_min = 0: every agent pair is exploratory, so the checkpoint holds a non-empty buffer to restore;
+    # env states are not checkpointed, so an exact resume needs the envs reset at every checkpoint
     full = smoke(tmp_path / "full", total_frames=2048, checkpoint_interval=1024, keep_checkpoints=True,
-                 tau_min=0.0)
+                 tau_min=0.0, reset_at_checkpoint=True)
     train(full)
     reference = strip_timing(rows(tmp_path / "full" / full.name))
     ckpt = tmp_path / "full" / full.name / "checkpoint_1024.pt"

@@ -44,15 +44,20 @@ class Config:
     method: str = _f("edail", "which composition of components to train", choices=METHODS)
     seed: int = _f(0, "seeds torch, the demo subset and the envs (env i gets seed + i)")
     total_frames: int = _f(5_000_000, "environment steps to train for (Table I 'Env Steps')")
-    preset: str | None = _f(None, "named override set applied before the CLI overrides ('smoke')")
+    preset: str | None = _f(None, "named override set applied before the CLI overrides: 'smoke', "
+                                   "'reference', 'tuned' (see PRESETS)")
     # --- data -------------------------------------------------------------------------------------------
     demos: str | None = _f(None, "path of a demonstration .npz; default: the task's shipped dataset")
     demo_fraction: float = _f(0.01, "fraction of the demonstration pairs used (paper: 0.01 or 0.1)")
     init_noise: float = _f(0.0, "uniform noise on initial states, train and eval (paper's Ant ablation: "
                                 "0.01 / 0.03 / 0.05)")
     # --- collection -------------------------------------------------------------------------------------
-    num_envs: int = _f(8, "parallel training envs (reference: 32); frames_per_batch is split across them")
+    num_envs: int = _f(32, "parallel training envs (reference: 32); frames_per_batch is split across them")
     frames_per_batch: int = _f(4096, "frames per PPO iteration (reference: 32 envs x 128 steps)")
+    reset_at_checkpoint: bool = _f(False, "reset and reseed every training env at each checkpoint, so that a "
+                                          "resumed run is bit-identical to an uninterrupted one (False: the "
+                                          "reference, envs only reset at episode ends; a resumed run starts "
+                                          "fresh episodes once, at the resume point)")
     collector: str = _f("sync", "sync: in-process Collector (reference, bit-reproducible); multisync: collector_workers "
                                 "processes step num_envs/workers envs each, same policy per batch; async: the next batch "
                                 "is collected during the update (policy lag); see docs/benchmarks.md",
@@ -75,17 +80,28 @@ class Config:
     disc_num_samples: int = _f(1, "(t, eps) draws averaged per diffusion loss (reference: 1)")
     disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
     disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
-    disc_common_noise: bool = _f(True, "both class branches on the same (t, eps) draws (reference: False)")
+    disc_common_noise: bool = _f(False, "both class branches on the same (t, eps) draws (False: each branch "
+                                        "draws its own, the reference)")
     reward_draws: int = _f(1, "(t, eps) draws averaged per pair for the reward (the exploratory split and the "
                               "loss keep one draw; reference: 1)")
-    disc_min_steps: int = _f(4, "at least this many disc steps per iteration, via extra passes over a small "
-                                "expert set (reference: 1 at 1 % Push)")
+    disc_min_steps: int = _f(1, "at least this many disc steps per iteration, via extra passes over a small "
+                                "expert set (1: the reference's disc_epochs x expert batches, 1 at 1 % Push)")
     # --- EDAIL -------------------------------------------------------------------------------------------
     bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
     explore_capacity: int = _f(1024, "FIFO capacity of the exploratory buffer (reference: 1024; 4096 "
                                            "before session 10, docs/concepts.md deviation 4)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
+    explore_sampling: str = _f("without_replacement", "how exploratory batches are drawn: "
+                               "'without_replacement' (the reference: each disc update shuffles the buffer "
+                               "once into disjoint batches, and the update ends when they run out) or "
+                               "'with_replacement' (each step draws uniformly with replacement)",
+                               choices=("without_replacement", "with_replacement"))
+    explore_gate: str = _f("reference", "when exploratory pairs join the positives: 'reference' (once the buffer "
+                                        "holds more than floor(N_expert / batch) batches of pairs, and a second "
+                                        "expert batch stands in before; with N_expert >= capacity it never "
+                                        "opens) or 'batch' (once it holds one batch; the expert batch alone "
+                                        "before)", choices=("reference", "batch"))
     explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
                                             "per-feature box of normalised observations widened by this "
                                             "margin (0: off, the paper; docs/concepts.md deviation 20)")
@@ -106,8 +122,9 @@ class Config:
     gamma: float = _f(0.99, "discount")
     gae_lambda: float = _f(0.95, "GAE lambda")
     max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
-    bootstrap_truncation: bool = _f(True, "GAE bootstraps at the time limit (False: the time limit counts as a "
-                                          "terminal, as the reference does for Fetch, Hand and Maze)")
+    bootstrap_truncation: bool = _f(False, "GAE bootstraps at the time limit (False: the time limit is a "
+                                           "terminal, as the reference's wrappers make it for Fetch, Hand and "
+                                           "Maze; its Hopper, Walker and Ant bootstrap, and their recipes say so)")
     bootstrap_success: bool | str = _f(False, "GAE bootstraps from the critic's value at a success that ends the "
                                               "episode (an absorbing state instead of a terminal worth 0; against "
                                               "survival bias, docs/concepts.md); 'positive': only where that value "
@@ -131,6 +148,9 @@ class Config:
     output_dir: str = _f("runs", "runs are written to <output_dir>/<run_name>/")
     run_name: str | None = _f(None, "default: <method>_<task>_<fraction>_s<seed>")
     resume: str | None = _f(None, "checkpoint file to continue from (its config is the base; flags override)")
+    stop_at_frames: int = _f(0, "checkpoint and exit at the first iteration that reaches this many frames (0: run "
+                                "to total_frames); schedules still span total_frames, so the run resumes on "
+                                "exactly; not inherited by --resume")
     keep_checkpoints: bool = _f(False, "also keep checkpoint_<frames>.pt at every checkpoint, not just the last")
     threads: int = _f(1, "torch threads (tiny nets: 1 is fastest)")
     progress: bool = _f(True, "show a progress bar")
@@ -178,6 +198,8 @@ class Config:
             raise ValueError(f"obs_norm_decay must be in (0, 1], got {self.obs_norm_decay}")
         if not (math.isfinite(self.obs_clip) and self.obs_clip >= 0.0):
             raise ValueError(f"obs_clip must be finite and >= 0 (0: no clip), got {self.obs_clip}")
+        if self.stop_at_frames < 0:
+            raise ValueError(f"stop_at_frames must be >= 0 (0: off), got {self.stop_at_frames}")
         if self.collector_workers <= 0:
             raise ValueError(f"collector_workers must be positive, got {self.collector_workers}")
         if self.collector == "multisync" and (self.num_envs % self.collector_workers
@@ -195,7 +217,9 @@ class Config:
 
 
 # Defaults that changed after runs were saved without the field: the value those runs used.
-SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0}  # EMA, no clip (until session 9)
+SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0,  # EMA, no clip
+                                   "reset_at_checkpoint": True, "explore_sampling": "with_replacement",
+                                   "explore_gate": "batch"}
 
 # Presets are override dicts applied on top of a recipe's config.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -204,6 +228,20 @@ PRESETS: dict[str, dict[str, Any]] = {
                   ppo_epochs=2, ppo_minibatches=4, eval_interval=512, eval_episodes=2,
                   checkpoint_interval=512, disc_batch_size=32, explore_capacity=256, bc_steps=50,
                   bc_eval_interval=25),
+    # The reference's training loop (lipengcheng-nudt/EDAIL; docs/concepts.md, "Deviations"), pinned: these
+    # are the defaults today, and the preset keeps them one flag away should a default change. Task-specific
+    # values (Table I, the time-limit handling) stay the recipe's.
+    "reference": dict(num_envs=32, frames_per_batch=4096, reset_at_checkpoint=False, disc_common_noise=False,
+                      disc_min_steps=1, disc_num_samples=1, reward_draws=1, negatives="all",
+                      explore_sampling="without_replacement", explore_gate="reference", bootstrap_success=False,
+                      explore_admissible=False, explore_support_margin=0.0),
+    # The best FetchPush configuration before the loop followed the reference: the earlier defaults (8 envs x
+    # 512 steps, resets at checkpoints, shared draws, >= 4 disc steps, GAE bootstrapping at the time limit,
+    # exploratory batches with replacement once the buffer holds one batch) plus a lower PPO lr and successes
+    # bootstrapped from max(V, 0) (docs/results.md, "FetchPush 1 %").
+    "tuned": dict(num_envs=8, frames_per_batch=4096, reset_at_checkpoint=True, disc_common_noise=True,
+                  disc_min_steps=4, bootstrap_truncation=True, explore_sampling="with_replacement",
+                  explore_gate="batch", ppo_lr=3e-5, bootstrap_success="positive"),
 }
 
 
@@ -242,7 +280,8 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     preset = args.pop("preset")
     if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
         from .run_io import load_checkpoint
-        cfg = Config.from_saved(load_checkpoint(args["resume"])["config"])
+        # a stop point belongs to the invocation that set it, not to the run
+        cfg = dataclasses.replace(Config.from_saved(load_checkpoint(args["resume"])["config"]), stop_at_frames=0)
     else:
         cfg = apply_preset(base, preset)
     overrides = {k: v for k, v in args.items() if v is not None}

@@ -19,7 +19,7 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -96,25 +96,76 @@ def expert_batches(num_pairs: int, batch_size: int) -> list[torch.Tensor]:
     return list(perm[: num_pairs // batch_size * batch_size].split(batch_size))
 
 
+def explore_gate_open(cfg: Config, split: ExploratorySplit, num_expert: int) -> bool:
+    """Whether this update's positives include exploratory pairs (``cfg.explore_gate``).
+
+    ``"reference"``: once the buffer holds more than ``floor(N_expert / batch)`` batches of pairs (at least
+    one batch), as the reference's ``allowed`` flag; the FIFO never shrinks, so the gate stays open once open.
+    ``"batch"``: once it holds one batch.
+
+    >>> split = ExploratorySplit(capacity=512)
+    >>> _ = split.buffer.extend(TensorDict(observation=torch.zeros(129, 1), action=torch.zeros(129, 1),
+    ...                                    batch_size=[129]))
+    >>> explore_gate_open(Config(), split, num_expert=203), explore_gate_open(Config(), split, num_expert=400)
+    (True, False)
+    """
+    if not cfg.exploratory:
+        return False
+    bs = cfg.disc_batch_size
+    if cfg.explore_gate == "batch":
+        return len(split) >= bs
+    return len(split) > max(num_expert // bs, 1) * bs
+
+
+def exploratory_batches(cfg: Config, split: ExploratorySplit) -> Iterator[TensorDictBase]:
+    """The exploratory positives of one disc update, one batch per step: one pass over the shuffled buffer in
+    disjoint batches (``explore_sampling="without_replacement"``, the reference's sampler, made once per
+    update, so the update ends when its batches run out) or endless draws with replacement."""
+    if cfg.explore_sampling == "without_replacement":
+        return split.batches(cfg.disc_batch_size)
+    return iter(lambda: split.sample(cfg.disc_batch_size), None)
+
+
+def expert_standin_batches(cfg: Config, expert: TensorDictBase, vecnorm: VecNormV2) -> Iterator[TensorDictBase]:
+    """The reference's positives before its gate opens: a second, independently shuffled pass over the
+    expert set (normalised like the first), restarted every epoch as the expert loader is."""
+    return (normalize_observation(expert[idx], vecnorm, clip=cfg.obs_clip or None)
+            for idx in expert_batches(expert.numel(), cfg.disc_batch_size))
+
+
 def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.optim.Optimizer,
                          expert: TensorDictBase, agent: TensorDictBase, split: ExploratorySplit,
                          vecnorm: VecNormV2) -> dict[str, float]:
-    """``disc_epochs`` passes of zip(expert batches, exploratory batches, agent batches) (the reference's
-    schedule), with extra passes while fewer than ``disc_min_steps`` steps were taken."""
+    """``disc_epochs`` passes of zip(expert batches, second positives, agent batches), the reference's
+    schedule, with extra passes while fewer than ``disc_min_steps`` steps were taken.
+
+    The second positives: exploratory pairs once :func:`explore_gate_open` (:func:`exploratory_batches`), a
+    second expert batch before it with ``explore_gate="reference"`` (:func:`expert_standin_batches`), else
+    none. As in the reference, an update takes at most as many steps as the rollout has agent batches
+    (its agent sampler is made once per update), and tau (Eq. 4) comes from D on the first expert batches.
+    """
     bs = cfg.disc_batch_size
     metrics: list[TensorDictBase] = []
+    gate_open = explore_gate_open(cfg, split, expert.numel())
+    standin = cfg.exploratory and not gate_open and cfg.explore_gate == "reference"
+    explo = exploratory_batches(cfg, split) if gate_open else None
     per_epoch = min(max(expert.numel() // bs, 1), agent.numel() // bs)
     epochs = max(cfg.disc_epochs, -(-cfg.disc_min_steps // max(per_epoch, 1)))
+    max_steps = agent.numel() // bs
     for _ in range(epochs):
         agent_perm = torch.randperm(agent.numel())
+        second = expert_standin_batches(cfg, expert, vecnorm) if standin else explo
         for k, exp_idx in enumerate(expert_batches(expert.numel(), bs)):
             agent_idx = agent_perm[k * bs:(k + 1) * bs]
-            if agent_idx.numel() < bs:
+            if agent_idx.numel() < bs or len(metrics) == max_steps:
+                break
+            extra = next(second, None) if second is not None else None
+            if second is not None and extra is None:  # the buffer's batches ran out: the update ends
                 break
             pairs = {"expert": normalize_observation(expert[exp_idx], vecnorm, clip=cfg.obs_clip or None),
                      "agent": agent[agent_idx]}
-            if cfg.exploratory and len(split) >= bs:  # used as soon as the buffer holds one batch
-                pairs["exploratory"] = split.sample(bs)
+            if extra is not None:
+                pairs["exploratory"] = extra
             loss_in = TensorDict(pairs, batch_size=[])
             loss_in["tau"] = torch.tensor(split.tau)
             out = loss_fn(loss_in)
@@ -122,11 +173,16 @@ def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.o
             optim.zero_grad(set_to_none=True)
             loss.backward()
             optim.step()
-            metrics.append(out.detach().exclude(*[k_ for k_ in out.keys() if k_.startswith("loss_")])
-                           .set("loss", loss.detach()))
+            out = out.detach().exclude(*[k_ for k_ in out.keys() if k_.startswith("loss_")]).set("loss", loss.detach())
+            if standin:  # the second positive batch was expert data: no exploratory pair was scored
+                out.set("d_exploratory", torch.full((), float("nan"))).set("num_exploratory", torch.zeros(()))
+            metrics.append(out)
+    if not metrics:
+        raise RuntimeError(f"update_discriminator: no step was taken ({agent.numel()} agent pairs, batch {bs})")
     stacked = torch.stack(metrics)
     result = {f"disc/{k}": v.float().nanmean().item() for k, v in stacked.items()}
     result["disc/steps"] = float(len(metrics))
+    result["disc/explore_gate_open"] = float(gate_open)
     split.update_tau(stacked["d_expert"].float().mean())  # Eq. 4, from the D of this update's expert batches
     return result
 
@@ -399,8 +455,9 @@ def train(cfg: Config) -> dict[str, float]:
             obj.load_state_dict(ckpt[key])
         load_vecnorm_state(vecnorm, ckpt["vecnorm"])
         frames, iteration = ckpt["frames"], ckpt["iteration"]
-    # Envs restart at every checkpoint boundary with a seed derived from it, so a resumed run collects
-    # exactly what the uninterrupted run collects (see docs/recipes.md).
+    # Env states are not checkpointed: a resumed run starts fresh episodes, seeded from the checkpoint
+    # boundary. With reset_at_checkpoint the uninterrupted run does the same at every boundary, so that a
+    # resumed run collects exactly what it collects (docs/recipes.md); the reference never resets.
     boundary = frames // cfg.checkpoint_interval if cfg.checkpoint_interval else 0
     reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=False)
     if ckpt is not None:
@@ -430,7 +487,10 @@ def train(cfg: Config) -> dict[str, float]:
     stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
     try:
         collector_iter = iter(collector)
-        while frames < cfg.total_frames and not stop.requested:
+        def stopping() -> bool:
+            return stop.requested or bool(cfg.stop_at_frames and frames >= cfg.stop_at_frames)
+
+        while frames < cfg.total_frames and not stopping():
             # 1. collect
             t0 = time.perf_counter()
             batch = next(collector_iter)
@@ -470,11 +530,13 @@ def train(cfg: Config) -> dict[str, float]:
                 checkpoint(run_dir / "checkpoint.pt")
                 if cfg.keep_checkpoints:
                     checkpoint(run_dir / f"checkpoint_{frames}.pt")
-                reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
+                if cfg.reset_at_checkpoint:
+                    reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
             _advance(bar, batch.numel(), metrics, last_eval)
-        if stop.requested:
+        if stopping() and frames < cfg.total_frames:
             checkpoint(run_dir / "checkpoint.pt")
-            print(f"interrupted at {frames} frames; resume with --resume {run_dir / 'checkpoint.pt'}")
+            how = "interrupted" if stop.requested else "stopped"
+            print(f"{how} at {frames} frames; resume with --resume {run_dir / 'checkpoint.pt'}")
             return last_eval
         if last_eval_frames != frames:  # always end with an evaluation of the final policy
             last_eval = run_eval()

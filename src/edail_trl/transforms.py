@@ -18,7 +18,7 @@ ways to use them:
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
 from tensordict import TensorDictBase
@@ -358,6 +358,26 @@ class ExploratorySplit(Transform):
         if not len(self._buffer):
             return None
         return self._buffer.sample(batch_size).select(*self.pair_keys)
+
+    def batches(self, batch_size: int) -> Iterator[TensorDictBase]:
+        """One pass over the buffer in a fresh random order: ``len(self) // batch_size`` disjoint batches (the
+        remainder is dropped), as the reference's exploratory sampler draws them in each discriminator epoch.
+
+        >>> from tensordict import TensorDict
+        >>> split = ExploratorySplit()
+        >>> _ = split.buffer.extend(TensorDict(observation=torch.arange(5.0)[:, None], action=torch.zeros(5, 1),
+        ...                                    batch_size=[5]))
+        >>> [b["observation"].shape[0] for b in split.batches(2)]
+        [2, 2]
+        """
+        n = len(self._buffer)
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}.")
+        if n < batch_size:
+            return
+        data = self._buffer[:].select(*self.pair_keys)
+        for idx in torch.randperm(n)[: n // batch_size * batch_size].split(batch_size):
+            yield data[idx]
 
     def contents(self) -> TensorDictBase | None:
         """All stored pairs, oldest first (None if empty)."""
