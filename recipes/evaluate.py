@@ -2,6 +2,7 @@
 
     python recipes/evaluate.py runs/edail_fetchpush_0.01_s0/final.pt --episodes 200 [--deterministic]
     python recipes/evaluate.py runs/<run>/checkpoint_*.pt --episodes 200   # several checkpoints + their mean
+    python recipes/evaluate.py docs/results/policies/<run>.pt --episodes 200  # a policy file (load_policy)
 
 The run's policy acts in ``--episodes`` fresh evaluation envs of its task (the task's protocol, the run's
 ``init_noise``), with the observation normaliser frozen at the checkpoint's statistics, exactly as the run's
@@ -41,7 +42,10 @@ from edail_common.evaluation import evaluate  # noqa: E402
 from edail_common.loop import OBS, env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
+from edail_trl import load_policy  # noqa: E402
+from edail_trl.envs import make_env  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
+from edail_trl.policy_io import POLICY_FORMAT  # noqa: E402
 
 LOG_STD = "module.0.module.log_std"  # the actor's state-independent log-std in its state_dict
 
@@ -58,12 +62,22 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
     action means stay this checkpoint's), to tell a change of the noise from a change of the means."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    ckpt = _adversarial_checkpoint(path)
-    stats = None if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
-    if action_std_from is not None:
-        other = _adversarial_checkpoint(action_std_from)["actor"]
-        ckpt = {**ckpt, "actor": {**ckpt["actor"], LOG_STD: other[LOG_STD]}}
-    env, actor = frozen_policy_env(ckpt, episodes, seed, stats=stats)
+    state = load_checkpoint(path)
+    if state.get("format") == POLICY_FORMAT:  # a policy file: it normalises the env's raw observations itself
+        if normaliser_from is not None or action_std_from is not None:
+            raise ValueError(f"{path}: --normaliser-from / --action-std-from need a training checkpoint, "
+                             "not a policy file")
+        actor, meta = load_policy(path, deterministic=deterministic), state["metadata"]
+        env = make_env(meta["task"], num_envs=episodes, seed=seed, init_noise=meta["init_noise"])
+        frames = meta["frames"]
+    else:
+        ckpt = _adversarial_checkpoint(path)
+        stats = None if normaliser_from is None else _adversarial_checkpoint(normaliser_from)["vecnorm"]
+        if action_std_from is not None:
+            other = _adversarial_checkpoint(action_std_from)["actor"]
+            ckpt = {**ckpt, "actor": {**ckpt["actor"], LOG_STD: other[LOG_STD]}}
+        env, actor = frozen_policy_env(ckpt, episodes, seed, stats=stats)
+        frames = ckpt["frames"]
     try:
         with torch.random.fork_rng():
             torch.manual_seed(seed)
@@ -72,7 +86,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
         env.close()
     p = result["success_rate"]
     return {**result, "success_se": math.sqrt(p * (1.0 - p) / episodes), "episodes": float(episodes),
-            "frames": float(ckpt["frames"]), "deterministic": float(deterministic), "seed": float(seed)}
+            "frames": float(frames), "deterministic": float(deterministic), "seed": float(seed)}
 
 
 def summarise(results: list[dict[str, float]]) -> dict[str, float]:
@@ -128,7 +142,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     """Prints and returns the one checkpoint's evaluation, or, given several, their :func:`summarise`."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", type=Path, nargs="+", metavar="checkpoint",
-                   help="a run's checkpoint.pt / final.pt; several: each, then their mean")
+                   help="a run's checkpoint.pt / final.pt / policy.pt; several: each, then their mean")
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--deterministic", action="store_true", help="the mean action instead of a sample")
     p.add_argument("--seed", type=int, default=20_000, help="env seeds seed + k; the action noise's seed")

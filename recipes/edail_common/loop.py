@@ -40,7 +40,7 @@ from .bc_trainer import train_bc
 from .config import Config
 from .evaluation import evaluate
 from .methods import METHODS, apply_method, build_discriminator
-from .run_io import MetricsRecord, load_checkpoint, log_metrics, make_logger, save_checkpoint
+from .run_io import MetricsRecord, export_policy, load_checkpoint, log_metrics, make_logger, save_checkpoint
 
 OBS, ACT = "observation", "action"
 ADMISSIBLE = "admissible"  # the bool entry ExploratorySplit(admit_key=...) reads with --explore-admissible
@@ -542,6 +542,7 @@ def train(cfg: Config) -> dict[str, float]:
             last_eval = run_eval()
             log_metrics(logger, record, last_eval, frames)
         checkpoint(run_dir / "final.pt")
+        export_policy(load_checkpoint(run_dir / "final.pt"), run_dir / "policy.pt")  # actor + frozen statistics
     finally:
         stop.restore()
         if bar is not None:

@@ -90,3 +90,24 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except Exception as err:  # corrupt or unsafe file: one line, no deep traceback
         raise ValueError(f"cannot load checkpoint {path}: {type(err).__name__}: "
                          f"{str(err).splitlines()[0] if str(err) else ''}") from None
+
+
+def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
+    """Write the policy of an adversarial run's checkpoint (or of the state the loop is about to checkpoint)
+    as a standalone policy file (:func:`edail_trl.save_policy`): the actor and the observation statistics
+    frozen at the checkpoint, with the run's task, method, seed and frames as metadata."""
+    from edail_trl import FrozenObservationNorm, StableVecNorm, save_policy
+
+    from .config import Config
+
+    if not {"actor", "vecnorm", "config"} <= set(ckpt):
+        raise ValueError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
+                         "a BC run's final.pt has no observation normaliser of the env")
+    cfg = Config.from_saved(ckpt["config"])
+    vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
+    vecnorm.load_state_dict(ckpt["vecnorm"])
+    norm = FrozenObservationNorm.from_vecnorm(vecnorm, "observation", clip=cfg.obs_clip or None)
+    save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo_hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
+                demo_fraction=cfg.demo_fraction, init_noise=cfg.init_noise, frames=int(ckpt["frames"]),
+                run_name=cfg.name)
+    return Path(path)

@@ -53,7 +53,7 @@ from tensordict.utils import unravel_key
 from torch import nn
 from torchrl.envs import VecNormV2
 
-__all__ = ["StableVecNorm", "denormalize_observation", "normalize_observation"]
+__all__ = ["FrozenObservationNorm", "StableVecNorm", "denormalize_observation", "normalize_observation", "standardize"]
 
 
 def _bias_correction(vecnorm: VecNormV2, count: TensorDictBase, like: TensorDictBase):
@@ -213,11 +213,56 @@ def normalize_observation(
     loc, scale = _shared_statistics(vecnorm, "normalize_observation")
 
     def normalise(value: torch.Tensor, key) -> torch.Tensor:
-        device = value.device
-        normed = ((value - loc.get(key).to(device)) / scale.get(key).to(device)).to(value.dtype)
-        return normed if clip is None else normed.clamp(-clip, clip)
+        return standardize(value, loc.get(key), scale.get(key), clip=clip)
 
     return _map_keys(tensordict, vecnorm, "normalize_observation", normalise, inverse=False)
+
+
+def standardize(value: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor, *,
+                clip: float | None = None) -> torch.Tensor:
+    """``(value - loc) / scale`` computed in the statistics' dtype and returned in ``value``'s, then clipped to
+    ``[-clip, clip]`` when ``clip`` is given: the arithmetic of a :class:`StableVecNorm` followed by a
+    ``ClipTransform``, so that the same state comes out bit-identical either way.
+
+    >>> standardize(torch.tensor([3.0, 30.0]), torch.tensor(1.0, dtype=torch.float64), torch.tensor(2.0), clip=5)
+    tensor([1., 5.])
+    """
+    device = value.device
+    normed = ((value - loc.to(device)) / scale.to(device)).to(value.dtype)
+    return normed if clip is None else normed.clamp(-clip, clip)
+
+
+class FrozenObservationNorm(nn.Module):
+    """A normaliser frozen at given statistics, as a plain tensor module: ``obs -> standardize(obs, loc,
+    scale, clip)`` (:func:`standardize`). ``loc`` and ``scale`` are buffers, so ``state_dict`` round-trips.
+
+    Args:
+        loc, scale: the statistics, e.g. ``vecnorm.loc["observation"]``, ``vecnorm.scale["observation"]``.
+
+    Keyword Args:
+        clip: symmetric clip after normalising (the recipes' ``obs_clip``); None: no clip.
+
+    Examples:
+        >>> norm = FrozenObservationNorm(torch.zeros(2, dtype=torch.float64), torch.full((2,), 0.5), clip=3.0)
+        >>> norm(torch.tensor([[1.0, -4.0]]))
+        tensor([[ 2., -3.]])
+    """
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, *, clip: float | None = None) -> None:
+        super().__init__()
+        self.register_buffer("loc", loc.detach().clone())
+        self.register_buffer("scale", scale.detach().clone())
+        self.clip = clip
+
+    @classmethod
+    def from_vecnorm(cls, vecnorm: nn.Module, key: str = "observation", *,
+                     clip: float | None = None) -> "FrozenObservationNorm":
+        """The current statistics of a live ``VecNormV2`` (one set shared by all envs) for ``key``."""
+        loc, scale = _shared_statistics(vecnorm, "FrozenObservationNorm.from_vecnorm")
+        return cls(loc.get(key), scale.get(key), clip=clip)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return standardize(observation, self.loc, self.scale, clip=self.clip)
 
 
 def denormalize_observation(tensordict: TensorDictBase, vecnorm: nn.Module) -> TensorDictBase:

@@ -132,13 +132,15 @@ def make_actor_critic(
     value_gain: float = math.sqrt(2.0),
     action_spec=None,
     observation_key: NestedKey = "observation",
+    default_interaction_type: InteractionType = InteractionType.RANDOM,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Build the PPO actor (``ProbabilisticActor``, ``IndependentNormal``) and critic (``ValueOperator``).
 
     The actor reads ``observation_key`` and writes ``loc``, ``scale``, ``action`` and
     ``action_log_prob`` (summed over action dims, shape ``[*B]``). Its default interaction
     type is RANDOM (sampling); under ``set_exploration_type(ExplorationType.DETERMINISTIC)``
-    it returns the mean. The critic writes ``state_value`` ``[*B, 1]``.
+    it returns the mean (``default_interaction_type=InteractionType.DETERMINISTIC`` makes that its default
+    outside any such context). The critic writes ``state_value`` ``[*B, 1]``.
 
     >>> actor, critic = make_actor_critic(3, 1, hidden=16)
     >>> actor.out_keys
@@ -160,7 +162,7 @@ def make_actor_critic(
         distribution_class=IndependentNormal,
         distribution_kwargs={"tanh_loc": False},
         return_log_prob=True,
-        default_interaction_type=InteractionType.RANDOM,
+        default_interaction_type=default_interaction_type,
         safe=False,
     )
     critic = ValueOperator(

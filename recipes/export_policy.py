@@ -1,0 +1,30 @@
+"""Export a training checkpoint's policy as a standalone policy file (the actor and its frozen observation
+statistics, a few hundred kB), loadable without the training code by ``edail_trl.load_policy``:
+
+    python recipes/export_policy.py runs/<run>/final.pt docs/results/policies/<run>.pt
+
+Every run also writes its final policy as ``<run>/policy.pt``. ``recipes/evaluate.py`` accepts either file.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from edail_common.run_io import export_policy, load_checkpoint  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> Path:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="an adversarial run's checkpoint.pt / final.pt")
+    p.add_argument("out", type=Path, help="the policy file to write")
+    args = p.parse_args(argv)
+    out = export_policy(load_checkpoint(args.checkpoint), args.out)
+    print(f"{out} ({out.stat().st_size / 1024:.0f} kB)")
+    return out
+
+
+if __name__ == "__main__":
+    main()
