@@ -1,0 +1,46 @@
+"""recipes/screening_summary.py on hand-made metrics: take-off, the early value target, the last window."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from screening_summary import main, summarise_run  # noqa: E402
+
+
+def rows() -> list[dict]:
+    # a row every 125k frames; success 0 % up to 1.0M, then 30 %; value target -1 over 0.5-1M, 5 elsewhere
+    out = []
+    for frames in range(0, 1_250_000, 125_000):
+        out.append({"frames": frames + 125_000, "train/success_rate": 0.3 if frames >= 1_000_000 else 0.0,
+                    "ppo/value_target_mean": -1.0 if 500_000 <= frames + 125_000 < 1_000_000 else 5.0,
+                    "disc/d_expert": 0.6, "disc/d_agent": 0.3, "disc/d_exploratory": float("nan"),
+                    "ppo/entropy": 2.0, "disc/buffer_size": 1024.0})
+    return out
+
+
+def test_summary_counts_take_off_over_the_last_window() -> None:
+    # last window [1.0M, 1.25M): the rows at 1.0M (0 %) and 1.125M (30 %)
+    s = summarise_run(rows(), until=1.25e6, window=2.5e5, takeoff=0.1)
+    assert s["frames"] == 1_250_000 and s["success"] == 0.15 and s["took_off"] == 1.0 and s["first"] == 1e6
+    s = summarise_run(rows(), until=math.inf, window=2.5e5, takeoff=0.1)  # the run's own last 0.25M
+    assert s["frames"] == 1_250_000 and s["success"] == 0.3
+
+
+def test_summary_until_cuts_the_run() -> None:
+    s = summarise_run(rows(), until=1e6, window=2.5e5, takeoff=0.1)
+    assert s["frames"] == 1_000_000 and s["took_off"] == 0.0 and math.isnan(s["first"])
+    assert s["value_0.5_1M"] == -1.0 and s["d_expert"] == 0.6 and math.isnan(s["d_exploratory"])
+
+
+def test_main_prints_one_row_per_run(tmp_path: Path) -> None:
+    run = tmp_path / "run_a"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows()))
+    table = main([str(run), "--until", "1e6"])
+    assert "| run_a | 1.00M | 0.0 | no | – | -1.000 | 0.600 | 0.300 | – | 2.00 | 1024 |" in table
+    assert table.endswith("0 of 1 runs took off (training success ≥ 10% over the last 0.25M).")
