@@ -1,0 +1,67 @@
+"""The training loop stays the same across refactors: short smoke runs log exactly the committed metrics, and
+a committed checkpoint written by an earlier version of the code still resumes to the same numbers.
+
+Regenerate the files (only when a change of behaviour is intended, and say so in the commit):
+``EDAIL_WRITE_GOLDEN=1 python -m pytest tests/test_golden.py``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "golden"
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from edail_common import Config, parse_args, train  # noqa: E402
+from edail_common.config import PRESETS, apply_preset  # noqa: E402
+
+WRITE = os.environ.get("EDAIL_WRITE_GOLDEN") == "1"
+
+
+def golden_config(loop: str, out: Path) -> Config:
+    """FetchPush smoke runs of 4 iterations with tau_min = 0, so that every agent pair is exploratory and the
+    exploratory positives are used from the second iteration on. ``loop``: ``"reference"`` (the defaults) or
+    ``"tuned"`` (that preset's loop options on the smoke sizes)."""
+    cfg = apply_preset(Config(task="fetchpush"), "smoke")
+    if loop == "tuned":
+        sizes = ("num_envs", "frames_per_batch")
+        cfg = dataclasses.replace(cfg, **{k: v for k, v in PRESETS["tuned"].items() if k not in sizes})
+    return dataclasses.replace(cfg, total_frames=2048, checkpoint_interval=1024, tau_min=0.0, keep_checkpoints=True,
+                               disc_hidden=16, ppo_hidden=16,  # a small checkpoint fixture
+                               output_dir=str(out), run_name=loop, logger="none", progress=False)
+
+
+def records(path: Path) -> list[dict]:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line]
+    return [{k: "nan" if v != v else v for k, v in r.items() if not k.startswith("time/")} for r in rows]
+
+
+@pytest.mark.parametrize("loop", ["reference", "tuned"])
+def test_smoke_run_logs_the_golden_metrics(tmp_path: Path, loop: str) -> None:
+    cfg = golden_config(loop, tmp_path)
+    train(cfg)
+    got = tmp_path / loop / "metrics.jsonl"
+    golden = GOLDEN / f"{loop}.metrics.jsonl"
+    if WRITE:
+        shutil.copy(got, golden)
+        if loop == "tuned":
+            shutil.copy(tmp_path / loop / "checkpoint_1024.pt", GOLDEN / "tuned_checkpoint_1024.pt")
+    assert records(got) == records(golden)
+
+
+def test_a_checkpoint_of_an_earlier_version_resumes_to_the_golden_metrics(tmp_path: Path) -> None:
+    # the tuned loop resets its envs at checkpoints, so its resumed run is bit-identical to the uninterrupted one
+    ckpt = tmp_path / "tuned_checkpoint_1024.pt"
+    shutil.copy(GOLDEN / "tuned_checkpoint_1024.pt", ckpt)
+    cfg = parse_args(Config(), ["--resume", str(ckpt), "--output-dir", str(tmp_path / "resumed")])
+    train(cfg)
+    resumed = [r for r in records(tmp_path / "resumed" / "tuned" / "metrics.jsonl") if r["frames"] > 1024]
+    expected = [r for r in records(GOLDEN / "tuned.metrics.jsonl") if r["frames"] > 1024]
+    assert resumed == expected and expected
