@@ -34,7 +34,7 @@ from probe_support import probe as probe_support  # noqa: E402
 from probe_support import support_excess  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
-from edail_trl.transforms import ExploratorySplit  # noqa: E402
+from edail_trl.exploration import ExploratorySplit  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,8 @@ import window_means  # noqa: E402
 from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec  # noqa: E402
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
 from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
-from edail_trl.transforms import AsymmetricReward, ExploratorySplit  # noqa: E402
+from edail_trl.exploration import ExploratorySplit  # noqa: E402
+from edail_trl.transforms import AsymmetricReward  # noqa: E402
 
 torch.set_num_threads(1)
 

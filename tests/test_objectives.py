@@ -7,9 +7,9 @@ import torch
 from tensordict import TensorDict
 
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
+from edail_trl.exploration import exploratory_mask, exploratory_threshold
 from edail_trl.objectives import (
-    DiscriminatorLoss, bce_with_logits_negative, bce_with_logits_positive, exploratory_mask,
-    exploratory_threshold, gradient_penalty,
+    DiscriminatorLoss, bce_with_logits_negative, bce_with_logits_positive, gradient_penalty,
 )
 
 torch.set_num_threads(1)

@@ -131,7 +131,7 @@ def test_default_exploratory_capacity_is_the_references() -> None:
     from edail_common.loop import build_components
     from torchrl.data import Bounded
 
-    from edail_trl.transforms import ExploratorySplit
+    from edail_trl.exploration import ExploratorySplit
 
     assert Config().explore_capacity == 1024 == ExploratorySplit().capacity
     spec = Bounded(-1.0, 1.0, shape=(2,))

@@ -20,13 +20,12 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import edail_common.loop as loop  # noqa: E402
 from edail_common import Config  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
-from edail_common.loop import (build_components, build_ppo, expert_standin_batches, explore_gate_open,  # noqa: E402
-                               exploratory_batches, update_discriminator)
-from edail_trl import StableVecNorm, normalize_observation  # noqa: E402
+from edail_common.loop import build_components, build_ppo  # noqa: E402
 from edail_trl.discriminators import DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
 from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
+from edail_trl.trainer import DiscriminatorTrainer  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
-from edail_trl.transforms import ExploratorySplit  # noqa: E402
+from edail_trl.exploration import ExploratorySplit  # noqa: E402
 
 GAMMA = 0.99
 
@@ -124,18 +123,22 @@ def test_untrained_logit_spread_independent_vs_shared_draws() -> None:
 
 # --- 3. the number of discriminator steps per iteration -----------------------------------------------------
 
+def trainer_of(cfg: Config, split: ExploratorySplit | None = None) -> DiscriminatorTrainer:
+    """The recipe's discriminator trainer for ``cfg``, on a small MLP discriminator of 2-d observations."""
+    disc = MLPLogitDiscriminator(2, 1, hidden=8)
+    return DiscriminatorTrainer(DiscriminatorLoss(disc, negatives="all"), torch.optim.Adam(disc.parameters()),
+                                split if split is not None else ExploratorySplit(capacity=1024),
+                                batch_size=cfg.disc_batch_size, epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
+                                exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
+                                explore_sampling=cfg.explore_sampling)
+
+
 def disc_steps(cfg: Config, num_expert: int, buffer: int = 0) -> dict[str, float]:
     torch.manual_seed(0)
-    cfg = dataclasses.replace(cfg, obs_clip=0.0)
-    disc = MLPLogitDiscriminator(2, 1, hidden=8)
-    loss_fn = DiscriminatorLoss(disc, negatives="all")
-    split = ExploratorySplit(capacity=1024)
+    trainer = trainer_of(cfg)
     if buffer:
-        split.buffer.extend(pairs(buffer, 5.0))
-    vecnorm = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    vecnorm._step(TensorDict(), TensorDict(observation=torch.randn(64, 2), batch_size=[64]))
-    return update_discriminator(cfg, loss_fn, torch.optim.Adam(disc.parameters()), pairs(num_expert),
-                                pairs(4096), split, vecnorm)
+        trainer.split.buffer.extend(pairs(buffer, 5.0))
+    return trainer.update(pairs(num_expert), pairs(4096))
 
 
 def pairs(n: int, offset: float = 0.0) -> TensorDict:
@@ -150,11 +153,11 @@ def pairs(n: int, offset: float = 0.0) -> TensorDict:
     ("handrotate", 100, 1),    # fewer pairs than a batch: one batch drawn with replacement
 ])
 def test_disc_steps_per_iteration_are_the_references(task: str, num_expert: int, steps: int) -> None:
-    assert disc_steps(recipe_config(task), num_expert)["disc/steps"] == steps
+    assert disc_steps(recipe_config(task), num_expert)["steps"] == steps
 
 
 def test_tuned_preset_takes_at_least_four_disc_steps() -> None:
-    assert disc_steps(apply_preset(recipe_config("fetchpush"), "tuned"), 203)["disc/steps"] == 4
+    assert disc_steps(apply_preset(recipe_config("fetchpush"), "tuned"), 203)["steps"] == 4
 
 
 # --- 4. the batch layout: 32 envs x 128 steps, no resets outside episodes -----------------------------------
@@ -194,55 +197,56 @@ def test_no_env_reset_at_a_checkpoint(tmp_path: Path, monkeypatch: pytest.Monkey
 # --- 5. the exploratory positives: the reference's gate, and batches without replacement --------------------
 
 def test_gate_opens_after_floor_n_over_batch_batches() -> None:
-    cfg, split = Config(), ExploratorySplit(capacity=1024)
+    split = ExploratorySplit(capacity=1024)
+    trainer, batch_gate = trainer_of(Config(), split), trainer_of(Config(explore_gate="batch"), split)
     split.buffer.extend(pairs(128))
-    assert not explore_gate_open(cfg, split, 203)                     # needs more than 1 x 128
-    assert explore_gate_open(dataclasses.replace(cfg, explore_gate="batch"), split, 203)
+    assert not trainer.gate_open(203) and batch_gate.gate_open(203)  # the reference needs more than 1 x 128
     split.buffer.extend(pairs(1))
-    assert explore_gate_open(cfg, split, 203) and not explore_gate_open(cfg, split, 400)   # 129 > 128; <= 384
+    assert trainer.gate_open(203) and not trainer.gate_open(400)      # 129 > 128; 129 <= 3 x 128
     split.buffer.extend(pairs(1024))
-    assert not explore_gate_open(cfg, split, 2031)  # 10 %: floor(2031 / 128) * 128 = 1920 > capacity, never
+    assert not trainer.gate_open(2031)  # 10 %: floor(2031 / 128) * 128 = 1920 > capacity, never
 
 
 def test_before_the_gate_a_second_expert_batch_is_the_extra_positive() -> None:
     out = disc_steps(recipe_config("fetchpush"), 203, buffer=128)
-    assert out["disc/explore_gate_open"] == 0.0 and math.isnan(out["disc/d_exploratory"])
-    assert out["disc/num_exploratory"] == 0.0
-    cfg = Config(obs_clip=0.0)
+    assert out["explore_gate_open"] == 0.0 and math.isnan(out["d_exploratory"])
+    assert out["num_exploratory"] == 0.0
     expert = pairs(203)
-    vecnorm = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    vecnorm._step(TensorDict(), TensorDict(observation=torch.randn(64, 2), batch_size=[64]))
-    second = list(expert_standin_batches(cfg, expert, vecnorm))
+    second = list(trainer_of(Config()).expert_standin_batches(expert))
     assert len(second) == 1 and second[0].shape == (128,)
-    normalised = normalize_observation(expert, vecnorm)["observation"]
-    rows = {tuple(r) for r in normalised.round(decimals=4).tolist()}
-    assert all(tuple(r) in rows for r in second[0]["observation"].round(decimals=4).tolist())
-    assert len({tuple(r) for r in second[0]["observation"].tolist()}) == 128  # one shuffled pass: no repeats
+    rows = {tuple(r) for r in expert["observation"].tolist()}
+    drawn = [tuple(r) for r in second[0]["observation"].tolist()]
+    assert all(r in rows for r in drawn) and len(set(drawn)) == 128  # one shuffled pass: no repeats
 
 
 def test_tuned_preset_uses_the_buffer_from_one_batch_on_and_nothing_before() -> None:
     tuned = apply_preset(recipe_config("fetchpush"), "tuned")
-    assert disc_steps(tuned, 203, buffer=127)["disc/num_exploratory"] == 0.0
-    assert disc_steps(tuned, 203, buffer=128)["disc/num_exploratory"] == 128.0
+    assert disc_steps(tuned, 203, buffer=127)["num_exploratory"] == 0.0
+    assert disc_steps(tuned, 203, buffer=128)["num_exploratory"] == 128.0
 
 
 def test_exploratory_batches_are_drawn_without_replacement_per_update() -> None:
     split = ExploratorySplit(capacity=1024)
     split.buffer.extend(TensorDict(observation=torch.arange(300.0)[:, None], action=torch.zeros(300, 1),
                                    batch_size=[300]))
-    batches = list(exploratory_batches(Config(), split))
+    batches = list(trainer_of(Config(), split).exploratory_batches())
     seen = torch.cat([b["observation"].flatten() for b in batches])
     assert [b.shape[0] for b in batches] == [128, 128] and seen.unique().numel() == 256  # disjoint, drop_last
     out = disc_steps(recipe_config("fetchpush"), 203, buffer=300)
-    assert out["disc/explore_gate_open"] == 1.0 and out["disc/num_exploratory"] == 128.0
-    assert not math.isnan(out["disc/d_exploratory"])  # the buffer's pairs were scored
+    assert out["explore_gate_open"] == 1.0 and out["num_exploratory"] == 128.0
+    assert not math.isnan(out["d_exploratory"])  # the buffer's pairs were scored
     # Maze's 5 epochs share one pass over the buffer: 300 pairs are 2 batches, so the update ends after 2
-    assert disc_steps(recipe_config("maze2d"), 185, buffer=300)["disc/steps"] == 2
+    assert disc_steps(recipe_config("maze2d"), 185, buffer=300)["steps"] == 2
 
 
 def test_an_update_takes_at_most_one_step_per_agent_batch() -> None:
     # Maze 10 %: 5 epochs x floor(1852 / 128) = 70 expert batches, but the rollout has 4096 / 128 = 32
-    assert disc_steps(recipe_config("maze2d"), 1852)["disc/steps"] == 32
+    assert disc_steps(recipe_config("maze2d"), 1852)["steps"] == 32
+
+
+def test_the_update_sets_tau_from_the_first_expert_batches() -> None:
+    out = disc_steps(recipe_config("fetchpush"), 203)
+    assert out["tau"] == max(out["d_expert"], 0.9)
 
 
 # --- 6. the preset that keeps the earlier best configuration reachable ---------------------------------------

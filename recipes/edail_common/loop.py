@@ -19,7 +19,7 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -34,7 +34,9 @@ from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater
-from edail_trl.transforms import AsymmetricReward, ExploratorySplit
+from edail_trl.exploration import ExploratorySplit
+from edail_trl.trainer import DiscriminatorTrainer
+from edail_trl.transforms import AsymmetricReward
 
 from .bc_trainer import train_bc
 from .config import Config
@@ -84,127 +86,26 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: V
             "disc/expert_obs_absmax": absmax(expert_obs).mean().item()}
 
 
-def expert_batches(num_pairs: int, batch_size: int) -> list[torch.Tensor]:
-    """Index batches over the expert set for one epoch: shuffled, ``drop_last`` like the reference.
-
-    With fewer pairs than ``batch_size`` (HandRotate 1 %: 100 < 128, which crashes the reference) one
-    batch is drawn with replacement instead.
-    """
-    if num_pairs < batch_size:
-        return [torch.randint(num_pairs, (batch_size,))]
-    perm = torch.randperm(num_pairs)
-    return list(perm[: num_pairs // batch_size * batch_size].split(batch_size))
-
-
-def explore_gate_open(cfg: Config, split: ExploratorySplit, num_expert: int) -> bool:
-    """Whether this update's positives include exploratory pairs (``cfg.explore_gate``).
-
-    ``"reference"``: once the buffer holds more than ``floor(N_expert / batch)`` batches of pairs (at least
-    one batch), as the reference's ``allowed`` flag; the FIFO never shrinks, so the gate stays open once open.
-    ``"batch"``: once it holds one batch.
-
-    >>> split = ExploratorySplit(capacity=512)
-    >>> _ = split.buffer.extend(TensorDict(observation=torch.zeros(129, 1), action=torch.zeros(129, 1),
-    ...                                    batch_size=[129]))
-    >>> explore_gate_open(Config(), split, num_expert=203), explore_gate_open(Config(), split, num_expert=400)
-    (True, False)
-    """
-    if not cfg.exploratory:
-        return False
-    bs = cfg.disc_batch_size
-    if cfg.explore_gate == "batch":
-        return len(split) >= bs
-    return len(split) > max(num_expert // bs, 1) * bs
-
-
-def exploratory_batches(cfg: Config, split: ExploratorySplit) -> Iterator[TensorDictBase]:
-    """The exploratory positives of one disc update, one batch per step: one pass over the shuffled buffer in
-    disjoint batches (``explore_sampling="without_replacement"``, the reference's sampler, made once per
-    update, so the update ends when its batches run out) or endless draws with replacement."""
-    if cfg.explore_sampling == "without_replacement":
-        return split.batches(cfg.disc_batch_size)
-    return iter(lambda: split.sample(cfg.disc_batch_size), None)
-
-
-def expert_standin_batches(cfg: Config, expert: TensorDictBase, vecnorm: VecNormV2) -> Iterator[TensorDictBase]:
-    """The reference's positives before its gate opens: a second, independently shuffled pass over the
-    expert set (normalised like the first), restarted every epoch as the expert loader is."""
-    return (normalize_observation(expert[idx], vecnorm, clip=cfg.obs_clip or None)
-            for idx in expert_batches(expert.numel(), cfg.disc_batch_size))
-
-
-def update_discriminator(cfg: Config, loss_fn: DiscriminatorLoss, optim: torch.optim.Optimizer,
-                         expert: TensorDictBase, agent: TensorDictBase, split: ExploratorySplit,
-                         vecnorm: VecNormV2) -> dict[str, float]:
-    """``disc_epochs`` passes of zip(expert batches, second positives, agent batches), the reference's
-    schedule, with extra passes while fewer than ``disc_min_steps`` steps were taken.
-
-    The second positives: exploratory pairs once :func:`explore_gate_open` (:func:`exploratory_batches`), a
-    second expert batch before it with ``explore_gate="reference"`` (:func:`expert_standin_batches`), else
-    none. As in the reference, an update takes at most as many steps as the rollout has agent batches
-    (its agent sampler is made once per update), and tau (Eq. 4) comes from D on the first expert batches.
-    """
-    bs = cfg.disc_batch_size
-    metrics: list[TensorDictBase] = []
-    gate_open = explore_gate_open(cfg, split, expert.numel())
-    standin = cfg.exploratory and not gate_open and cfg.explore_gate == "reference"
-    explo = exploratory_batches(cfg, split) if gate_open else None
-    per_epoch = min(max(expert.numel() // bs, 1), agent.numel() // bs)
-    epochs = max(cfg.disc_epochs, -(-cfg.disc_min_steps // max(per_epoch, 1)))
-    max_steps = agent.numel() // bs
-    for _ in range(epochs):
-        agent_perm = torch.randperm(agent.numel())
-        second = expert_standin_batches(cfg, expert, vecnorm) if standin else explo
-        for k, exp_idx in enumerate(expert_batches(expert.numel(), bs)):
-            agent_idx = agent_perm[k * bs:(k + 1) * bs]
-            if agent_idx.numel() < bs or len(metrics) == max_steps:
-                break
-            extra = next(second, None) if second is not None else None
-            if second is not None and extra is None:  # the buffer's batches ran out: the update ends
-                break
-            pairs = {"expert": normalize_observation(expert[exp_idx], vecnorm, clip=cfg.obs_clip or None),
-                     "agent": agent[agent_idx]}
-            if extra is not None:
-                pairs["exploratory"] = extra
-            loss_in = TensorDict(pairs, batch_size=[])
-            loss_in["tau"] = torch.tensor(split.tau)
-            out = loss_fn(loss_in)
-            loss = sum(v for k_, v in out.items() if k_.startswith("loss_"))
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            optim.step()
-            out = out.detach().exclude(*[k_ for k_ in out.keys() if k_.startswith("loss_")]).set("loss", loss.detach())
-            if standin:  # the second positive batch was expert data: no exploratory pair was scored
-                out.set("d_exploratory", torch.full((), float("nan"))).set("num_exploratory", torch.zeros(()))
-            metrics.append(out)
-    if not metrics:
-        raise RuntimeError(f"update_discriminator: no step was taken ({agent.numel()} agent pairs, batch {bs})")
-    stacked = torch.stack(metrics)
-    result = {f"disc/{k}": v.float().nanmean().item() for k, v in stacked.items()}
-    result["disc/steps"] = float(len(metrics))
-    result["disc/explore_gate_open"] = float(gate_open)
-    split.update_tau(stacked["d_expert"].float().mean())  # Eq. 4, from the D of this update's expert batches
-    return result
-
-
 @dataclasses.dataclass
 class Components:
     """What one iteration's update uses (built by :func:`build_components`; checkpointed by :meth:`stateful`)."""
 
     actor: Any
     critic: Any
-    disc: Any
-    disc_loss: DiscriminatorLoss
-    disc_optim: torch.optim.Optimizer
-    split: ExploratorySplit
+    disc: Any  # scores rollouts for the split (the module the trainer's loss trains)
+    trainer: DiscriminatorTrainer  # the discriminator, its loss and optimiser, and the exploratory split
     reward: AsymmetricReward
     ppo: PPOUpdater
     scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
     admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
 
+    @property
+    def split(self) -> ExploratorySplit:
+        return self.trainer.split
+
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
-                "disc_optim": self.disc_optim, "split": self.split, "reward": self.reward}
+                "disc_optim": self.trainer.optimizer, "split": self.split, "reward": self.reward}
 
 
 def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
@@ -228,11 +129,15 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
                              support_margin=cfg.explore_support_margin or None,
                              admit_key=ADMISSIBLE if cfg.explore_admissible else None)
+    trainer = DiscriminatorTrainer(disc_loss, disc_optim, split, batch_size=cfg.disc_batch_size,
+                                   epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
+                                   exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
+                                   explore_sampling=cfg.explore_sampling)
     reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
                               gamma=cfg.gamma)
     ppo = build_ppo(cfg, actor, critic)
     scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
-    return Components(actor, critic, disc, disc_loss, disc_optim, split, reward, ppo, scorer, admissible)
+    return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible)
 
 
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
@@ -253,17 +158,17 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     mask, the IL reward). Returns the metrics and the phase timings (``time/disc_s``, ``time/reward_s``,
     ``time/ppo_s``). Shared by :func:`train` and ``benchmarks/throughput.py``."""
     t1 = time.perf_counter()
-    # 2-3. discriminator update, tau
-    metrics = update_discriminator(cfg, comps.disc_loss, comps.disc_optim, expert,
-                                   batch.reshape(-1).select(OBS, ACT), comps.split, vecnorm)
+    # 2-3. discriminator update, tau; expert pairs normalised with the live statistics, as the agent's are
+    expert = normalize_observation(expert.select(OBS, ACT), vecnorm, clip=cfg.obs_clip or None)
+    update = comps.trainer.update(expert, batch.reshape(-1).select(OBS, ACT))
+    metrics = {f"disc/{k}": v for k, v in update.items()}
     t2 = time.perf_counter()
     # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
     with torch.no_grad():
         comps.disc(batch)
         if cfg.exploratory:
             if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
-                comps.split.update_support(normalize_observation(expert.select(OBS), vecnorm,
-                                                                 clip=cfg.obs_clip or None)[OBS])
+                comps.split.update_support(expert[OBS])
             if comps.admissible is not None:  # the task's rule reads raw observations
                 batch.set(ADMISSIBLE, comps.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
             comps.split(batch)
@@ -511,7 +416,7 @@ def train(cfg: Config) -> dict[str, float]:
             metrics.update(episode_stats(batch))
             if cfg.exploratory:
                 metrics.update(exploratory_extent(batch, expert, vecnorm, cfg.obs_clip or None))
-            metrics.update({"disc/tau": split.tau, "disc/buffer_size": float(len(split)),
+            metrics.update({"disc/buffer_size": float(len(split)),
                             "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
                             if cfg.exploratory else 0.0,
                             "disc/d_batch": d.mean().item(),

@@ -36,7 +36,7 @@ from edail_trl.normalization import normalize_observation  # re-exported: it was
 
 __all__ = [
     "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator", "DrawAveragedLogit",
-    "drail_logit", "diffail_logit", "normalize_observation",
+    "drail_logit", "diffail_logit", "ensure_logit", "normalize_observation",
 ]
 
 
@@ -315,3 +315,25 @@ class DrawAveragedLogit(TensorDictModuleBase):
         total = sum(self.module(inputs.copy()).get(key) for _ in range(self.num_draws))
         tensordict.set(key, total / self.num_draws)
         return tensordict
+
+
+def ensure_logit(tensordict: TensorDictBase, key: NestedKey = "disc_logit",
+                 discriminator: TensorDictModuleBase | None = None, owner: str = "ensure_logit") -> torch.Tensor:
+    """The pairs' logit ``tensordict[key]``; computed by ``discriminator`` under ``no_grad`` and written there
+    when absent, so that D is evaluated once per pair and shared by everything that reads it (the reward,
+    the exploratory split). ``owner`` names the caller in the error raised without either.
+
+    >>> from tensordict import TensorDict
+    >>> td = TensorDict(disc_logit=torch.zeros(2, 1), batch_size=[2])
+    >>> ensure_logit(td).shape
+    torch.Size([2, 1])
+    """
+    logit = tensordict.get(key, None)
+    if logit is None:
+        if discriminator is None:
+            raise KeyError(f"{owner}: no {key!r} entry in the tensordict and no discriminator to compute it.")
+        with torch.no_grad():
+            pairs = tensordict.select(*discriminator.in_keys, strict=False)
+            logit = discriminator(pairs).get(discriminator.out_keys[0])
+        tensordict.set(key, logit)
+    return logit

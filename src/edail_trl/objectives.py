@@ -1,5 +1,5 @@
-"""Discriminator training: the small loss functions of Eq. (1) / (5), the threshold of Eq. (3)-(4), and
-:class:`DiscriminatorLoss`.
+"""Discriminator training: the small loss functions of Eq. (1) / (5) and :class:`DiscriminatorLoss` (the
+exploratory mask and threshold of Eq. (3)-(4) are :mod:`edail_trl.exploration`'s).
 
 Logits everywhere (expert = 1): ``-log D = softplus(-logit)`` and ``-log(1 - D) = softplus(logit)`` are
 computed by ``binary_cross_entropy_with_logits``, which is exact for saturated ``D``.
@@ -16,10 +16,9 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives import LossModule
 
-__all__ = [
-    "bce_with_logits_positive", "bce_with_logits_negative", "gradient_penalty",
-    "exploratory_mask", "exploratory_threshold", "DiscriminatorLoss",
-]
+from edail_trl.exploration import exploratory_mask
+
+__all__ = ["bce_with_logits_positive", "bce_with_logits_negative", "gradient_penalty", "DiscriminatorLoss"]
 
 
 def bce_with_logits_positive(logits: torch.Tensor) -> torch.Tensor:
@@ -40,33 +39,6 @@ def bce_with_logits_negative(logits: torch.Tensor) -> torch.Tensor:
         tensor([0.6931])
     """
     return F.binary_cross_entropy_with_logits(logits, torch.zeros_like(logits), reduction="none")
-
-
-def exploratory_mask(logits: torch.Tensor, tau: float | torch.Tensor) -> torch.Tensor:
-    """Membership of the exploratory set, paper Eq. (3): ``D(s, a) >= tau``.
-
-    The paper writes ``>``; the reference code (and this function) uses ``>=``. Compared in probability
-    space like the reference, so with ``tau = 1`` only pairs whose ``D`` rounds to exactly 1 qualify.
-
-    Examples:
-        >>> exploratory_mask(torch.tensor([0.0, 2.0]), 0.5)   # D = 0.5 (edge: included), 0.88
-        tensor([True, True])
-        >>> exploratory_mask(torch.tensor([0.0, 2.0]), 0.9)
-        tensor([False, False])
-    """
-    return torch.sigmoid(logits) >= tau
-
-
-def exploratory_threshold(mean_expert_d: float | torch.Tensor, tau_min: float = 0.9) -> float:
-    """Threshold ``tau = clip(mean D on expert pairs, tau_min, 1)``, paper Eq. (4) plus the lower bound.
-
-    Examples:
-        >>> exploratory_threshold(0.5), exploratory_threshold(0.95), exploratory_threshold(1.2)
-        (0.9, 0.95, 1.0)
-    """
-    if not 0.0 <= tau_min <= 1.0:
-        raise ValueError(f"tau_min must be in [0, 1], got {tau_min}.")
-    return min(max(float(mean_expert_d), tau_min), 1.0)
 
 
 def gradient_penalty(
