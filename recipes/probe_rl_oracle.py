@@ -35,7 +35,7 @@ from edail_common.loop import (OBS, build_ppo, close_collector, episode_stats, e
 from edail_common.run_io import MetricsRecord, log_metrics  # noqa: E402
 
 from edail_trl.policies import make_actor_critic  # noqa: E402
-from edail_trl.ppo import RunningReturnScaler  # noqa: E402
+from edail_trl.rewards import DiscountedReturnNormalizer  # noqa: E402
 
 REWARDS = ("success", "dense")
 
@@ -65,7 +65,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
                                       hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
                                       action_spec=train_env.action_spec)
     ppo = build_ppo(cfg, actor, critic)
-    scaler = RunningReturnScaler(gamma=cfg.gamma, clip=None) if cfg.reward_norm else None
+    scaler = DiscountedReturnNormalizer(gamma=cfg.gamma) if cfg.reward_norm else None  # the main loop's
     collector = make_collector(cfg, train_env, actor, vecnorm)
     reseed_collector(cfg, collector, cfg.seed, running=False)
     record = MetricsRecord(run_dir / "metrics.jsonl")
@@ -77,7 +77,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
             frames += batch.numel()
             reward = oracle_reward(batch, kind)
             if scaler is not None:
-                reward = scaler(reward, batch["next", "done"])
+                reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
             batch["next", "reward"] = reward
             metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
             now = time.perf_counter()

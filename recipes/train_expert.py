@@ -11,7 +11,7 @@ Setup (SB3 PPO MuJoCo defaults + VecNormalize, which reached Hopper 3.3k / Walke
   the action sent to MuJoCo is clipped to the bounds (``ClipTransform`` on the inverse path), the
   stored ``"action"`` stays the raw Gaussian sample;
 * rewards scaled by the running std of the discounted return, clipped ±10
-  (:class:`edail_trl.ppo.RunningReturnScaler`, = SB3 ``VecNormalize(norm_reward=True)``);
+  (:class:`edail_trl.rewards.DiscountedReturnNormalizer` with clip 10, = SB3 ``VecNormalize(norm_reward=True)``);
 * PPO: 2048 frames per update (16 envs × 128), 10 epochs × 32 minibatches of 64, lr 3e-4 decaying
   linearly to 0, γ 0.99, λ 0.95, clip 0.2, no entropy bonus, critic_coeff 0.5 (SB3 vf_coef), no value
   clipping, grad-norm 0.5, Adam eps 1e-5; 64×64 tanh actor and critic, log-std init 0;
@@ -47,7 +47,8 @@ from torchrl.envs import ClipTransform, Compose, DoubleToFloat, GymWrapper, Rewa
 from edail_trl.experts.rl import ENV_IDS, build_policy, expert_state
 from edail_trl.normalization import StableVecNorm
 from edail_trl.policies import make_actor_critic
-from edail_trl.ppo import PPOUpdater, RunningReturnScaler
+from edail_trl.ppo import PPOUpdater
+from edail_trl.rewards import DiscountedReturnNormalizer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -223,7 +224,7 @@ def main(argv: list[str] | None = None) -> dict:
         max_grad_norm=args.max_grad_norm,
         adam_eps=args.adam_eps,
     )
-    scaler = None if args.no_reward_norm else RunningReturnScaler(gamma=args.gamma, clip=10.0)
+    scaler = None if args.no_reward_norm else DiscountedReturnNormalizer(gamma=args.gamma, clip=10.0)
     policy_net = actor.module[0].module  # GaussianPolicyNet
 
     frames, best, history, t_train = 0, -math.inf, [], 0.0
@@ -268,7 +269,8 @@ def main(argv: list[str] | None = None) -> dict:
             recent += batch["next", "episode_reward"].squeeze(-1)[done].tolist()
             recent = recent[-100:]
             if scaler is not None:
-                batch.set(("next", "reward"), scaler(batch["next", "reward"], batch["next", "done"]))
+                batch.set(("next", "reward"), scaler(batch["next", "reward"], batch["next", "done"],
+                                                     time_dim=batch.ndim - 1))
             metrics = ppo.update(batch)
             train_ret = float(np.mean(recent)) if recent else float("nan")
             if frames >= next_eval or frames >= args.total_frames:

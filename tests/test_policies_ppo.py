@@ -24,7 +24,8 @@ from edail_trl.experts.rl import (  # noqa: I001
     rollout_demos,
 )
 from edail_trl.policies import GaussianPolicyNet, make_actor_critic
-from edail_trl.ppo import PPOUpdater, RunningReturnScaler
+from edail_trl.ppo import PPOUpdater
+from edail_trl.rewards import DiscountedReturnNormalizer
 
 ROOT = Path(__file__).resolve().parents[1]
 warnings.filterwarnings("ignore", category=UserWarning)
@@ -307,16 +308,22 @@ def test_success_bootstrap_needs_success_key():
         ppo.compute_advantage(batch)
 
 
-def test_running_return_scaler_matches_sb3_formula():
+def test_discounted_return_normalizer_hand_computed():
+    # one env, gamma 0.5: R = 1, 2.5 (episode ends), 3, 5.5; after each step the running mean/var (count
+    # starting at 1e-4, mean 0, var 1) takes that step's R, and the step's reward is divided by sqrt(var + eps)
     r = torch.tensor([[1.0, 2.0, 3.0, 4.0]]).unsqueeze(-1)
     d = torch.tensor([[False, True, False, False]]).unsqueeze(-1)
-    s = RunningReturnScaler(gamma=0.5, clip=None)
-    out = s(r, d)
-    rets = torch.tensor([1.0, 2.5, 3.0, 5.5], dtype=torch.float64)
-    # SB3 RunningMeanStd starts at mean 0, var 1, count 1e-4
-    var = (1.0 * 1e-4 + rets.var(unbiased=False) * 4 + rets.mean() ** 2 * 1e-4 * 4 / (4 + 1e-4)) / (4 + 1e-4)
-    torch.testing.assert_close(out.squeeze(), (r.squeeze().double() / torch.sqrt(var + 1e-8)).float())
-    assert s.ret.tolist() == [5.5]
+    norm = DiscountedReturnNormalizer(gamma=0.5, clip=None)
+    out = norm(r, d, time_dim=1)
+    mean, var, count, expected = 0.0, 1.0, 1e-4, []
+    for reward, ret in zip([1.0, 2.0, 3.0, 4.0], [1.0, 2.5, 3.0, 5.5]):
+        delta, tot = ret - mean, count + 1
+        mean, var, count = mean + delta / tot, (var * count + delta**2 * count / tot) / tot, tot
+        expected.append(reward / (var + 1e-8) ** 0.5)
+    torch.testing.assert_close(out.flatten(), torch.tensor(expected))
+    assert norm.running_return.flatten().tolist() == [5.5]
+    clipped = DiscountedReturnNormalizer(gamma=0.5, clip=0.5)(r, d, time_dim=1)
+    assert clipped.max().item() == 0.5
 
 
 # ----------------------------------------------------------------------------- RL expert files

@@ -138,19 +138,31 @@ def test_return_normalisation_state_dict_and_freeze():
     torch.save(a.state_dict(), buf)
     buf.seek(0)
     b = AsymmetricReward(0.4, normalize_returns=True)
-    assert b.running_return.shape == (0,)
+    na, nb = a.return_normalizer, b.return_normalizer
+    assert nb.running_return.shape == (0,)
     b.load_state_dict(torch.load(buf))
-    assert b.running_return.shape == (2, 1) and torch.equal(b.running_return, a.running_return)
-    assert torch.equal(b.return_rms.var, a.return_rms.var) and torch.equal(b.return_rms.count, a.return_rms.count)
+    assert nb.running_return.shape == (2, 1) and torch.equal(nb.running_return, na.running_return)
+    assert torch.equal(nb.return_rms.var, na.return_rms.var) and torch.equal(nb.return_rms.count, na.return_rms.count)
     nxt = batch_with_logits(torch.randn(2, 4))
     assert torch.equal(a(nxt.clone())["next", "reward"], b(nxt.clone())["next", "reward"])
     b.freeze()
     state = {k: v.clone() for k, v in b.state_dict().items()}
     frozen_out = b(nxt.clone())["next", "reward"]
     assert all(torch.equal(v, b.state_dict()[k]) for k, v in state.items())
-    assert torch.allclose(frozen_out, (nxt["disc_logit"] + 0.4) / torch.sqrt(b.return_rms.var + 1e-8))
+    assert torch.allclose(frozen_out, (nxt["disc_logit"] + 0.4) / torch.sqrt(nb.return_rms.var + 1e-8))
     b.unfreeze()(nxt.clone())
-    assert not torch.equal(b.return_rms.count, state["return_rms.count"])
+    assert not torch.equal(nb.return_rms.count, state["return_normalizer.return_rms.count"])
+
+
+def test_return_normaliser_loads_a_state_dict_of_the_flat_layout():
+    a = AsymmetricReward(0.4, normalize_returns=True)
+    a(batch_with_logits(torch.randn(2, 5)))
+    flat = {k.removeprefix("return_normalizer."): v for k, v in a.state_dict().items()}  # the earlier layout
+    assert "running_return" in flat and "return_rms.count" in flat
+    b = AsymmetricReward(0.4, normalize_returns=True)
+    b.load_state_dict(flat)
+    assert torch.equal(b.return_normalizer.running_return, a.return_normalizer.running_return)
+    assert torch.equal(b.return_normalizer.return_rms.var, a.return_normalizer.return_rms.var)
 
 
 def test_reward_errors():
@@ -333,7 +345,7 @@ def test_mode_a_normalised_rewards_equal_batch_mode():
     check_env_specs(env)
     env.transform.load_state_dict(AsymmetricReward(0.4, discriminator=disc, normalize_returns=True).state_dict())
     data = env.rollout(8, break_when_any_done=False)
-    assert env.transform.return_rms.count > 8  # statistics update inside the env (eval mode there)
+    assert env.transform.return_normalizer.return_rms.count > 8  # statistics update inside the env (eval mode there)
     replay = data.clone()
     replay["next", "reward"] = replay["next", "env_reward"]
     del replay["next", "env_reward"]

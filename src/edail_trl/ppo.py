@@ -61,7 +61,7 @@ from torch import nn
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-__all__ = ["PPOUpdater", "RunningReturnScaler"]
+__all__ = ["PPOUpdater"]
 
 # written under "next" when bootstrap_success is on: the terminals that stop GAE's bootstrap (not the
 # bootstrapped successes)
@@ -349,57 +349,3 @@ class PPOUpdater:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.num_updates = int(state["num_updates"])
-
-
-class RunningReturnScaler:
-    """SB3 ``VecNormalize``-style reward scaling: ``r / sqrt(Var[R] + eps)``, clipped to ±``clip``.
-
-    ``R`` is the running discounted return per env (``R ← γ·R·(1-done) + r``), its variance a
-    running (Chan/parallel) estimate over all steps seen. No mean is subtracted. Works on
-    collector batches ``[*envs, T, 1]`` (time = dim -2 of the reward). The reference's
-    ``--drail-reward-norm`` is the same thing without the clip (``clip=None``).
-
-    >>> s = RunningReturnScaler(gamma=0.99)
-    >>> r = torch.ones(2, 5, 1); d = torch.zeros(2, 5, 1, dtype=torch.bool)
-    >>> s(r, d).shape
-    torch.Size([2, 5, 1])
-    """
-
-    def __init__(self, gamma: float = 0.99, eps: float = 1e-8, clip: float | None = 10.0) -> None:
-        self.gamma, self.eps, self.clip = gamma, eps, clip
-        self.ret: torch.Tensor | None = None
-        self.mean = torch.zeros((), dtype=torch.float64)
-        self.var = torch.ones((), dtype=torch.float64)
-        self.count = torch.full((), 1e-4, dtype=torch.float64)
-
-    @torch.no_grad()
-    def __call__(self, reward: torch.Tensor, done: torch.Tensor, *, update: bool = True) -> torch.Tensor:
-        r = reward.squeeze(-1).to(torch.float64)  # [*E, T]
-        d = done.squeeze(-1)
-        if self.ret is None or self.ret.shape != r.shape[:-1]:
-            self.ret = torch.zeros(r.shape[:-1], dtype=torch.float64)
-        rets = torch.empty_like(r)
-        ret = self.ret
-        for t in range(r.shape[-1]):
-            ret = ret * self.gamma + r[..., t]
-            rets[..., t] = ret
-            ret = ret * (~d[..., t]).to(ret.dtype)
-        self.ret = ret
-        if update:
-            self._update(rets.reshape(-1))
-        out = r / torch.sqrt(self.var + self.eps)
-        if self.clip is not None:
-            out = out.clamp(-self.clip, self.clip)
-        return out.to(reward.dtype).unsqueeze(-1)
-
-    def _update(self, x: torch.Tensor) -> None:
-        bm, bv, bc = x.mean(), x.var(unbiased=False), x.numel()
-        delta, tot = bm - self.mean, self.count + bc
-        m2 = self.var * self.count + bv * bc + delta**2 * self.count * bc / tot
-        self.mean, self.var, self.count = self.mean + delta * bc / tot, m2 / tot, tot
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean, "var": self.var, "count": self.count, "ret": self.ret}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.mean, self.var, self.count, self.ret = state["mean"], state["var"], state["count"], state["ret"]

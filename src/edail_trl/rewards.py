@@ -1,4 +1,4 @@
-"""Logit -> imitation reward maps (expert = 1, ``D = sigmoid(logit)``).
+"""Logit -> imitation reward maps (expert = 1, ``D = sigmoid(logit)``), and the reward's return normaliser.
 
 Each map is exact in logit space, so it stays finite when ``D`` saturates at 0 or 1 (the reference adds
 ``1e-20`` inside the logs instead, which caps the log-odds at about +-46).
@@ -11,10 +11,14 @@ Decision boundary (Eq. 9-11): with ``l = L- - L+`` (Eq. 6), ``asymmetric_reward(
 """
 from __future__ import annotations
 
+import warnings
+
 import torch
 import torch.nn.functional as F
+from torch import nn
+from torchrl.envs.transforms import RunningMeanStd
 
-__all__ = ["asymmetric_reward", "airl_reward", "gail_reward", "log_d_reward"]
+__all__ = ["DiscountedReturnNormalizer", "asymmetric_reward", "airl_reward", "gail_reward", "log_d_reward"]
 
 
 def asymmetric_reward(logit: torch.Tensor, bias: float | torch.Tensor = 0.0) -> torch.Tensor:
@@ -57,3 +61,63 @@ def log_d_reward(logit: torch.Tensor) -> torch.Tensor:
         tensor([-0.6931])
     """
     return -F.softplus(-logit)
+
+
+class DiscountedReturnNormalizer(nn.Module):
+    """Divides rewards by the running std of their discounted return: ``r / sqrt(Var[R] + eps)``, the
+    reference's ``--drail-reward-norm`` (and SB3's ``VecNormalize(norm_reward=True)`` with ``clip``).
+
+    ``R <- R * gamma * (1 - done_prev) + r`` is kept per env; after every time step its value feeds a running
+    mean/variance (torchrl's ``RunningMeanStd``, parallel update over the envs). No mean is subtracted, so the
+    reward keeps its sign. ``R`` starts at 0 (the reference starts it at the first reward). The statistics
+    and ``R`` are buffers (``R`` is sized on first use and restored by ``load_state_dict``); :attr:`frozen`
+    stops their updates.
+
+    Args:
+        gamma: discount of the running return. Default 0.99.
+        eps: added to the variance. Default 1e-8.
+        clip: clip the normalised reward to ``[-clip, clip]``; None (default, the reference): no clip.
+
+    Call: ``normalizer(reward, done, time_dim)`` with ``reward`` and ``done`` of the same shape; ``time_dim``
+    is the dim of time steps (a collector batch ``[n_envs, T, 1]``: 1), or None for a single step
+    ``[*n_envs, 1]`` (an env's ``_step``).
+
+    Examples:
+        >>> norm = DiscountedReturnNormalizer(gamma=0.5)
+        >>> out = norm(torch.ones(1, 3, 1), torch.zeros(1, 3, 1, dtype=torch.bool), time_dim=1)
+        >>> out.shape, norm.running_return.flatten().tolist()   # R = 1, 1.5, 1.75
+        (torch.Size([1, 3, 1]), [1.75])
+    """
+
+    def __init__(self, gamma: float = 0.99, eps: float = 1e-8, clip: float | None = None) -> None:
+        super().__init__()
+        self.gamma, self.eps, self.clip, self.frozen = gamma, eps, clip, False
+        self.return_rms = RunningMeanStd(shape=())
+        self.register_buffer("running_return", torch.zeros(0))
+
+    def step(self, r: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """One time step ``r``, ``done`` ``[*n_envs, 1]``."""
+        if self.running_return.shape != r.shape:
+            if self.running_return.numel():
+                warnings.warn(f"DiscountedReturnNormalizer: batch of envs changed from "
+                              f"{tuple(self.running_return.shape)} to {tuple(r.shape)}; the running return "
+                              "restarts at 0.")
+            self.running_return = torch.zeros_like(r)
+        ret = self.running_return * self.gamma + r
+        if not self.frozen:
+            self.return_rms.update(ret)
+            self.running_return = ret * (~done.reshape(r.shape).bool())
+        out = r / torch.sqrt(self.return_rms.var + self.eps)
+        return out if self.clip is None else out.clamp(-self.clip, self.clip)
+
+    def forward(self, reward: torch.Tensor, done: torch.Tensor, time_dim: int | None = None) -> torch.Tensor:
+        if time_dim is None:
+            return self.step(reward, done)
+        return torch.stack([self.step(r_t, d_t) for r_t, d_t in zip(reward.unbind(time_dim), done.unbind(time_dim))],
+                           time_dim)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        key = prefix + "running_return"
+        if key in state_dict:  # lazily sized buffer: adopt the saved shape
+            self.running_return = torch.zeros_like(state_dict[key], device=self.running_return.device)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

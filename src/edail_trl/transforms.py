@@ -18,7 +18,6 @@ ways to use them:
 """
 from __future__ import annotations
 
-import warnings
 from typing import Callable
 
 import torch
@@ -27,11 +26,10 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Unbounded
 from torchrl.envs import Transform
-from torchrl.envs.transforms import RunningMeanStd
 
 from edail_trl.discriminators import ensure_logit
 from edail_trl.exploration import ExploratorySplit  # re-exported: the transform's import path since 0.1
-from edail_trl.rewards import airl_reward, asymmetric_reward, gail_reward, log_d_reward
+from edail_trl.rewards import DiscountedReturnNormalizer, airl_reward, asymmetric_reward, gail_reward, log_d_reward
 
 __all__ = ["AsymmetricReward", "ExploratorySplit", "REWARD_MAPS"]
 
@@ -65,15 +63,13 @@ class AsymmetricReward(Transform):
     the transform twice keeps the true env reward). Stock ``GAE`` / ``ClipPPOLoss`` read ``("next", "reward")``,
     so they need no ``set_keys``.
 
-    Return normalisation (``normalize_returns=True``, the reference's ``--drail-reward-norm``): a per-env
-    discounted return ``R <- R * gamma * (1 - done_prev) + r`` feeds a running mean/var (parallel update,
-    ``RunningMeanStd``) after every step, and the reward becomes ``r / sqrt(var(R) + eps)``: no mean
-    subtraction, ``b`` added before the division. Time is the *last* batch dim (``[n_envs, T]`` from a
-    collector; a 1-D batch is one env's trajectory ``[T]``; in an env every ``_step`` is one time step), so
-    shuffled replay-buffer samples should not be normalised. The return starts at 0 (the reference starts it
-    at the first reward). Statistics and ``R`` update on every call unless :meth:`freeze` was called (not
-    tied to ``train()`` / ``eval()``: TorchRL switches a transform to eval mode when it joins an env or a
-    ``Compose``); all are buffers (``R`` is sized on first use and restored by ``load_state_dict``).
+    Return normalisation (``normalize_returns=True``, the reference's ``--drail-reward-norm``):
+    :class:`~edail_trl.rewards.DiscountedReturnNormalizer` (submodule ``return_normalizer``) divides the
+    reward, ``b`` included, by the running std of its per-env discounted return, without subtracting a mean.
+    Time is the *last* batch dim (``[n_envs, T]`` from a collector; a 1-D batch is one env's trajectory ``[T]``;
+    in an env every ``_step`` is one time step), so shuffled replay-buffer samples should not be normalised.
+    Its statistics update on every call unless :meth:`freeze` was called (not tied to ``train()`` /
+    ``eval()``: TorchRL switches a transform to eval mode when it joins an env or a ``Compose``).
 
     Args:
         bias: the shift ``b`` (Table I: 0.4 or 3). Default 0 (the AIRL / DRAIL reward, Eq. 2).
@@ -125,10 +121,8 @@ class AsymmetricReward(Transform):
         super().__init__(in_keys=[logit_key], out_keys=out_keys)
         self.bias, self.logit_key, self.discriminator = bias, logit_key, discriminator
         self.reward_key, self.env_reward_key, self.done_key = unravel_key(reward_key), env_reward_key, done_key
-        self.normalize_returns, self.gamma, self.eps, self.frozen = normalize_returns, gamma, eps, False
-        if normalize_returns:
-            self.return_rms = RunningMeanStd(shape=())
-            self.register_buffer("running_return", torch.zeros(0))
+        self.normalize_returns, self.gamma, self.eps = normalize_returns, gamma, eps
+        self.return_normalizer = DiscountedReturnNormalizer(gamma, eps) if normalize_returns else None
 
     def reward(self, logit: torch.Tensor) -> torch.Tensor:
         """The unnormalised reward of ``logit`` under ``reward_map``."""
@@ -137,26 +131,15 @@ class AsymmetricReward(Transform):
         fn = REWARD_MAPS[self.reward_map] if isinstance(self.reward_map, str) else self.reward_map
         return fn(logit)
 
-    def _normalize_step(self, r: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        """One time step ``r``, ``done`` ``[*n_envs, 1]``."""
-        if self.running_return.shape != r.shape:
-            if self.running_return.numel():
-                warnings.warn(f"AsymmetricReward: batch of envs changed from {tuple(self.running_return.shape)} "
-                              f"to {tuple(r.shape)}; the running return restarts at 0.")
-            self.running_return = torch.zeros_like(r)
-        ret = self.running_return * self.gamma + r
-        if not self.frozen:
-            self.return_rms.update(ret)
-            self.running_return = ret * (~done.reshape(r.shape).bool())
-        return r / torch.sqrt(self.return_rms.var + self.eps)
-
     def freeze(self) -> AsymmetricReward:
         """Stops updating the return statistics and ``R`` (e.g. for evaluation); see :meth:`unfreeze`."""
-        self.frozen = True
+        if self.return_normalizer is not None:
+            self.return_normalizer.frozen = True
         return self
 
     def unfreeze(self) -> AsymmetricReward:
-        self.frozen = False
+        if self.return_normalizer is not None:
+            self.return_normalizer.frozen = False
         return self
 
     def _write(self, tensordict: TensorDictBase, logit: torch.Tensor, reward_key: NestedKey,
@@ -168,15 +151,11 @@ class AsymmetricReward(Transform):
             if env_reward_key is not None and env_reward_key not in tensordict.keys(True):
                 tensordict.set(env_reward_key, env_reward)
             r = r.reshape(env_reward.shape).to(env_reward.dtype)
-        if self.normalize_returns:
+        if self.return_normalizer is not None:
             done = tensordict.get(done_key, None)
             if done is None:
                 raise KeyError(f"AsymmetricReward(normalize_returns=True) needs {done_key!r} in the batch.")
-            if time_dim is None:
-                r = self._normalize_step(r, done)
-            else:
-                r = torch.stack([self._normalize_step(r_t, d_t)
-                                 for r_t, d_t in zip(r.unbind(time_dim), done.unbind(time_dim))], time_dim)
+            r = self.return_normalizer(r, done, time_dim)
         tensordict.set(reward_key, r)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -200,9 +179,9 @@ class AsymmetricReward(Transform):
         return reward_spec
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        key = prefix + "running_return"
-        if self.normalize_returns and key in state_dict:  # lazily sized buffer: adopt the saved shape
-            self.running_return = torch.zeros_like(state_dict[key], device=self.running_return.device)
+        # state dicts saved before the normaliser was its own module hold its entries at this level
+        for old in [k for k in state_dict if k.startswith((prefix + "return_rms.", prefix + "running_return"))]:
+            state_dict[prefix + "return_normalizer." + old[len(prefix):]] = state_dict.pop(old)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def __repr__(self) -> str:
