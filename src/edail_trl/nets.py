@@ -10,6 +10,7 @@ Nothing here knows about TensorDict or TorchRL: :mod:`edail_trl.discriminators` 
 from __future__ import annotations
 
 import math
+from typing import Any, Callable, Sequence
 
 import torch
 from torch import nn
@@ -145,31 +146,47 @@ class UnconditionalDenoiser(nn.Module):
 
 
 class MLP(nn.Sequential):
-    """A plain MLP: ``depth`` hidden layers ``Linear + activation`` then a linear output.
+    """A plain MLP: hidden layers ``Linear + activation``, then a linear output (or none: a trunk).
+
+    The one MLP builder of the library: the GAIL discriminator, and the PPO actor's and critic's trunks
+    (:mod:`edail_trl.policies`, orthogonal ``init``).
 
     Args:
         in_dim: input size.
-        out_dim: output size. Default 1 (a logit).
+        out_dim: output size. Default 1 (a logit); None: no output layer (a trunk ending in an activation).
 
     Keyword Args:
-        hidden: hidden width. Default 256.
+        hidden: hidden width, or a list of widths (then ``depth`` is ignored). Default 256.
         depth: number of hidden layers (0 gives a single Linear). Default 2.
         activation: activation class. Default :class:`torch.nn.Tanh`.
+        init: applied to each ``Linear`` as soon as it is built (e.g. an orthogonal init); None: PyTorch's.
 
     Examples:
         >>> MLP(5, hidden=8, depth=1)(torch.randn(3, 5)).shape
         torch.Size([3, 1])
+        >>> MLP(4, None, hidden=[8, 6])(torch.zeros(2, 4)).shape
+        torch.Size([2, 6])
     """
 
     def __init__(
-        self, in_dim: int, out_dim: int = 1, *, hidden: int = 256, depth: int = 2,
-        activation: type[nn.Module] = nn.Tanh,
+        self, in_dim: int, out_dim: int | None = 1, *, hidden: int | Sequence[int] = 256, depth: int = 2,
+        activation: type[nn.Module] = nn.Tanh, init: Callable[[nn.Linear], Any] | None = None,
     ) -> None:
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}.")
+        widths = [hidden] * depth if isinstance(hidden, int) else list(hidden)
+
+        def linear(i: int, o: int) -> nn.Linear:
+            layer = nn.Linear(i, o)
+            if init is not None:
+                init(layer)
+            return layer
+
         layers: list[nn.Module] = []
         width = in_dim
-        for _ in range(depth):
-            layers += [nn.Linear(width, hidden), activation()]
-            width = hidden
-        super().__init__(*layers, nn.Linear(width, out_dim))
+        for w in widths:
+            layers += [linear(width, w), activation()]
+            width = w
+        if out_dim is not None:
+            layers.append(linear(width, out_dim))
+        super().__init__(*layers)

@@ -36,7 +36,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 
-__all__ = ["mlp", "GaussianPolicyNet", "make_actor_critic"]
+from edail_trl.nets import MLP
+
+__all__ = ["GaussianPolicyNet", "make_actor_critic"]
 
 
 def _ortho(layer: nn.Linear, gain: float) -> nn.Linear:
@@ -45,26 +47,10 @@ def _ortho(layer: nn.Linear, gain: float) -> nn.Linear:
     return layer
 
 
-def mlp(
-    in_dim: int,
-    hidden: int | Sequence[int] = 64,
-    num_layers: int = 2,
-    activation: type[nn.Module] = nn.Tanh,
-) -> nn.Sequential:
-    """Hidden trunk (no output head): ``num_layers`` × (Linear → activation), orthogonal √2.
-
-    ``hidden`` may be a list of widths (then ``num_layers`` is ignored).
-
-    >>> mlp(4, 8)(torch.zeros(2, 4)).shape
-    torch.Size([2, 8])
-    """
-    widths = [hidden] * num_layers if isinstance(hidden, int) else list(hidden)
-    layers: list[nn.Module] = []
-    d = in_dim
-    for w in widths:
-        layers += [_ortho(nn.Linear(d, w), math.sqrt(2.0)), activation()]
-        d = w
-    return nn.Sequential(*layers)
+def _trunk(in_dim: int, hidden: int | Sequence[int], num_layers: int, activation: type[nn.Module]) -> MLP:
+    """The hidden trunk of the actor and critic: ``num_layers`` × (Linear → activation), orthogonal √2."""
+    return MLP(in_dim, None, hidden=hidden, depth=num_layers, activation=activation,
+               init=lambda layer: _ortho(layer, math.sqrt(2.0)))
 
 
 class GaussianPolicyNet(nn.Module):
@@ -88,7 +74,7 @@ class GaussianPolicyNet(nn.Module):
         mean_gain: float = 1.0,
     ) -> None:
         super().__init__()
-        self.body = mlp(obs_dim, hidden, num_layers, activation)
+        self.body = _trunk(obs_dim, hidden, num_layers, activation)
         width = self.body[-2].out_features if len(self.body) else obs_dim
         self.mean = _ortho(nn.Linear(width, act_dim), mean_gain)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
@@ -112,7 +98,7 @@ class ValueNet(nn.Module):
         value_gain: float = math.sqrt(2.0),
     ) -> None:
         super().__init__()
-        self.body = mlp(obs_dim, hidden, num_layers, activation)
+        self.body = _trunk(obs_dim, hidden, num_layers, activation)
         width = self.body[-2].out_features if len(self.body) else obs_dim
         self.head = _ortho(nn.Linear(width, 1), value_gain)
 
