@@ -5,7 +5,7 @@ reward normalised by the discounted-return std; PPO 256 wide, 10 epochs, entropy
 Noisy-initial-state ablation (paper, 10 % data): ``--demo-fraction 0.1 --init-noise 0.03`` (0.01 / 0.03 / 0.05).
 Needs ``src/edail_trl/assets/demos/antreach.npz`` (or ``--demos PATH``).
 """
-from edail_common import Config, parse_args, train
+from edail_common import Config, main
 
 CONFIG = Config(
     task="antreach", total_frames=10_000_000, demo_fraction=0.01,
@@ -15,4 +15,4 @@ CONFIG = Config(
 )
 
 if __name__ == "__main__":
-    train(parse_args(CONFIG))
+    main(CONFIG)

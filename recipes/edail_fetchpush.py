@@ -6,7 +6,7 @@ the discounted-return std; PPO 256 wide, lr 1e-4 decayed linearly, 4096 frames p
 32 minibatches, clip 0.2, entropy 1e-3, gamma 0.99, lambda 0.95; 5e6 frames.
 Any field can be overridden: ``--seed 1 --total-frames 2e6 --logger csv --preset smoke``.
 """
-from edail_common import Config, parse_args, train
+from edail_common import Config, main
 
 CONFIG = Config(
     task="fetchpush", total_frames=5_000_000, demo_fraction=0.01,
@@ -15,4 +15,4 @@ CONFIG = Config(
 )
 
 if __name__ == "__main__":
-    train(parse_args(CONFIG))
+    main(CONFIG)

@@ -5,7 +5,7 @@ layer computed), lr 1e-4, b = 0.4, no reward normalisation; PPO 64 wide, 5 epoch
 At 1 % the expert set (100 pairs) is smaller than the batch (128): batches are drawn with replacement.
 Needs ``src/edail_trl/assets/demos/handrotate.npz`` (or ``--demos PATH``).
 """
-from edail_common import Config, parse_args, train
+from edail_common import Config, main
 
 CONFIG = Config(
     task="handrotate", total_frames=5_000_000, demo_fraction=0.01,
@@ -14,4 +14,4 @@ CONFIG = Config(
 )
 
 if __name__ == "__main__":
-    train(parse_args(CONFIG))
+    main(CONFIG)

@@ -3,7 +3,7 @@
 Table I / reference Maze config: discriminator 128 wide (3 hidden layers computed), lr 1e-3, 5 discriminator
 epochs, b = 0.4, no reward normalisation; PPO 64 wide, 5 epochs, entropy 1e-4; 1e7 frames.
 """
-from edail_common import Config, parse_args, train
+from edail_common import Config, main
 
 CONFIG = Config(
     task="maze2d", total_frames=10_000_000, demo_fraction=0.01,
@@ -12,4 +12,4 @@ CONFIG = Config(
 )
 
 if __name__ == "__main__":
-    train(parse_args(CONFIG))
+    main(CONFIG)

@@ -3,7 +3,7 @@
 Table I / reference Walker config: discriminator 1024 wide (3 hidden layers computed), lr 1e-4, b = 3,
 reward normalised by the discounted-return std; PPO 64 wide, 4 epochs, entropy 1e-3; 1e7 frames.
 """
-from edail_common import Config, parse_args, train
+from edail_common import Config, main
 
 CONFIG = Config(
     task="walker", total_frames=10_000_000, demo_fraction=0.01,
@@ -13,4 +13,4 @@ CONFIG = Config(
 )
 
 if __name__ == "__main__":
-    train(parse_args(CONFIG))
+    main(CONFIG)

@@ -100,7 +100,7 @@ def test_never_unpickles(tmp_path):
     path = tmp_path / "obj.npz"
     arrays = {k: np.zeros((2, 2), np.float32) for k in ("observation", "action", "next_observation")}
     np.savez(path, **arrays, done=np.zeros(2, bool), episode=np.array([{"x": 1}, None], dtype=object))
-    with pytest.raises(ValueError, match="allow_pickle"):
+    with pytest.raises(ValueError, match="obj.npz: cannot read demonstrations: it holds pickled objects, which are refused"):
         load_demos(path)
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from edail_trl.data import load_demos, read_demos, validate_demos
 from edail_trl.envs import make_env
+from edail_trl.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -84,7 +85,7 @@ class _Exploit:
 def test_pickled_objects_in_demos_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "evil.npz"
     np.savez(path, observation=np.array([_Exploit()], dtype=object), action=np.zeros((1, 2)))
-    with pytest.raises(ValueError, match=r"evil\.npz: cannot read demonstrations.*allow_pickle"):
+    with pytest.raises(InputError, match=r"evil\.npz: cannot read demonstrations: it holds pickled objects"):
         read_demos(path)
     assert not Path("/tmp/edail_trl_pwned").exists()
 
@@ -102,7 +103,7 @@ def test_corrupt_and_missing_checkpoint(tmp_path: Path) -> None:
     bad.write_bytes(b"\x00" * 16)
     with pytest.raises(ValueError, match=r"cannot load checkpoint .*trunc\.pt"):
         load_checkpoint(bad)
-    with pytest.raises(FileNotFoundError, match=r"checkpoint .*nope\.pt does not exist"):
+    with pytest.raises(InputError, match=r"checkpoint .*nope\.pt does not exist"):
         parse_args(Config(), ["--resume", str(tmp_path / "nope.pt")])
 
 
@@ -168,3 +169,25 @@ def test_non_finite_observation_in_a_batch_stops_before_the_update(tmp_path: Pat
                                                  r"state saved to .*nonfinite\.pt"):
         train(cfg)
     assert (tmp_path / cfg.name / "nonfinite.pt").is_file()
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--method", "nope"], "argument --method: invalid choice: 'nope'"),
+    (["--method", "drail", "--bias", "0.4"], "--method drail fixes bias = 0.0; drop --bias"),
+    (["--demo-fraction", "0"], "demo_fraction must be in (0, 1], got 0.0"),
+    (["--resume", "RUN/nope.pt"], "checkpoint RUN/nope.pt does not exist"),
+    (["--resume", "RUN/corrupt.pt"], "cannot load checkpoint RUN/corrupt.pt: the file is corrupt or not a checkpoint"),
+    (["--demos", "RUN/corrupt.pt", "--preset", "smoke", "--logger", "none"],
+     "RUN/corrupt.pt: cannot read demonstrations: not a readable .npz file of arrays"),
+])
+def test_bad_input_ends_with_an_argparse_style_error_and_no_traceback(tmp_path: Path, flags: list[str],
+                                                                       message: str) -> None:
+    import subprocess
+
+    (tmp_path / "corrupt.pt").write_bytes(b"\x00" * 16)
+    flags = [f.replace("RUN", str(tmp_path)) for f in flags]
+    out = subprocess.run([sys.executable, str(ROOT / "recipes" / "edail_fetchpush.py"), *flags,
+                          "--output-dir", str(tmp_path / "runs")], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2
+    assert f"edail_fetchpush.py: error: {message.replace('RUN', str(tmp_path))}" in out.stderr
+    assert "Traceback" not in out.stderr

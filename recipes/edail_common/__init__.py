@@ -3,6 +3,7 @@
 This is recipe code, not library code: ``edail_trl`` never imports it.
 """
 from .config import Config, PRESETS, parse_args
+from .entry import main
 from .loop import train
 
-__all__ = ["Config", "PRESETS", "parse_args", "train"]
+__all__ = ["Config", "PRESETS", "main", "parse_args", "train"]

@@ -11,9 +11,11 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, get_type_hints
 
+from edail_trl.errors import InputError
 from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES
 
 from .methods import METHODS as _METHOD_TABLE
+from .methods import check_method_overrides
 
 METHODS = tuple(_METHOD_TABLE)
 LOGGERS = ("wandb", "csv", "none")
@@ -171,45 +173,45 @@ class Config:
     def validate(self) -> None:
         """Raise ``ValueError`` with a one-line message for out-of-range values."""
         if self.bootstrap_success not in SUCCESS_BOOTSTRAP_MODES:
-            raise ValueError(f"bootstrap_success must be false, true or positive, got {self.bootstrap_success!r}")
+            raise InputError(f"bootstrap_success must be false, true or positive, got {self.bootstrap_success!r}")
         if self.bootstrap_success_until < 0:
-            raise ValueError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")
+            raise InputError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")
         if not math.isfinite(self.bias):
-            raise ValueError(f"bias must be finite, got {self.bias}")
+            raise InputError(f"bias must be finite, got {self.bias}")
         if not 0.0 < self.demo_fraction <= 1.0:
-            raise ValueError(f"demo_fraction must be in (0, 1], got {self.demo_fraction}")
+            raise InputError(f"demo_fraction must be in (0, 1], got {self.demo_fraction}")
         if not (math.isfinite(self.init_noise) and self.init_noise >= 0.0):
-            raise ValueError(f"init_noise must be finite and >= 0, got {self.init_noise}")
+            raise InputError(f"init_noise must be finite and >= 0, got {self.init_noise}")
         if not 0.0 <= self.tau_min <= 1.0:
-            raise ValueError(f"tau_min must be in [0, 1], got {self.tau_min}")
+            raise InputError(f"tau_min must be in [0, 1], got {self.tau_min}")
         if not (math.isfinite(self.explore_support_margin) and self.explore_support_margin >= 0.0):
-            raise ValueError(f"explore_support_margin must be finite and >= 0 (0: off), got "
+            raise InputError(f"explore_support_margin must be finite and >= 0 (0: off), got "
                              f"{self.explore_support_margin}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
                      "disc_batch_size", "disc_epochs", "disc_num_samples", "reward_draws", "disc_min_steps",
                      "explore_capacity", "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads",
                      "bc_steps", "bc_batch_size"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
         if self.frames_per_batch % self.num_envs:
-            raise ValueError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+            raise InputError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
                              f"num_envs ({self.num_envs})")
         if not 0.0 < self.obs_norm_decay <= 1.0:
-            raise ValueError(f"obs_norm_decay must be in (0, 1], got {self.obs_norm_decay}")
+            raise InputError(f"obs_norm_decay must be in (0, 1], got {self.obs_norm_decay}")
         if not (math.isfinite(self.obs_clip) and self.obs_clip >= 0.0):
-            raise ValueError(f"obs_clip must be finite and >= 0 (0: no clip), got {self.obs_clip}")
+            raise InputError(f"obs_clip must be finite and >= 0 (0: no clip), got {self.obs_clip}")
         if self.stop_at_frames < 0:
-            raise ValueError(f"stop_at_frames must be >= 0 (0: off), got {self.stop_at_frames}")
+            raise InputError(f"stop_at_frames must be >= 0 (0: off), got {self.stop_at_frames}")
         if self.collector_workers <= 0:
-            raise ValueError(f"collector_workers must be positive, got {self.collector_workers}")
+            raise InputError(f"collector_workers must be positive, got {self.collector_workers}")
         if self.collector == "multisync" and (self.num_envs % self.collector_workers
                                               or self.num_envs // self.collector_workers < 2):
-            raise ValueError(f"collector 'multisync' splits num_envs ({self.num_envs}) over collector_workers "
+            raise InputError(f"collector 'multisync' splits num_envs ({self.num_envs}) over collector_workers "
                              f"({self.collector_workers}): it must be a multiple with at least 2 envs per worker")
         for f in fields(self):
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:
-                raise ValueError(f"{f.name} must be one of {', '.join(choices)}; got {getattr(self, f.name)!r}")
+                raise InputError(f"{f.name} must be one of {', '.join(choices)}; got {getattr(self, f.name)!r}")
 
     @property
     def name(self) -> str:
@@ -249,7 +251,7 @@ def apply_preset(cfg: Config, preset: str | None) -> Config:
     if preset is None:
         return cfg
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+        raise InputError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
     return dataclasses.replace(cfg, preset=preset, **PRESETS[preset])
 
 
@@ -275,7 +277,7 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
         text = f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})"
         # argparse %-formats help strings; notes such as "1 % Push" must not reach it raw.
         parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=conv, default=None,
-                            help=text.replace("%", "%%"))
+                            choices=f.metadata.get("choices"), help=text.replace("%", "%%"))
     args = vars(parser.parse_args(argv))
     preset = args.pop("preset")
     if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
@@ -285,4 +287,5 @@ def parse_args(base: Config, argv: list[str] | None = None) -> Config:
     else:
         cfg = apply_preset(base, preset)
     overrides = {k: v for k, v in args.items() if v is not None}
+    check_method_overrides(overrides.get("method", cfg.method), overrides)
     return dataclasses.replace(cfg, **overrides)

@@ -10,6 +10,7 @@ what actually ran) and :func:`build_discriminator` builds the discriminator.
     ... class Cfg:  # the fields of edail_common.config.Config that the methods read
     ...     method: str = "drail"; bias: float = 0.4; exploratory: bool = True; negatives: str = "below_tau"
     ...     disc_hidden: int = 64; disc_depth: int = 3; disc_num_samples: int = 1; disc_antithetic: bool = False
+    ...     disc_common_noise: bool = False
     >>> cfg = apply_method(Cfg())
     >>> cfg.bias, cfg.exploratory, cfg.negatives
     (0.0, False, 'all')
@@ -27,8 +28,9 @@ from typing import Any, Literal
 from torch import nn
 
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
+from edail_trl.errors import InputError
 
-__all__ = ["MethodSpec", "METHODS", "apply_method", "build_discriminator",
+__all__ = ["MethodSpec", "METHODS", "apply_method", "build_discriminator", "check_method_overrides",
            "GAIL_HIDDEN", "GAIL_DEPTH", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
 
 # GAIL: the DRAIL code's GAIL discriminator (rlf GailDiscrim: --discrim-num-unit 64, --discrim-depth 4 = an
@@ -89,7 +91,24 @@ def method_spec(name: str) -> MethodSpec:
     try:
         return METHODS[name]
     except KeyError:
-        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+        raise InputError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}") from None
+
+
+def check_method_overrides(method: str, overrides: dict[str, Any]) -> None:
+    """Refuse explicit settings that ``method`` would silently replace (``--method drail --bias 0.4``).
+
+    >>> check_method_overrides("drail", {"bias": 0.0})
+    >>> check_method_overrides("drail", {"bias": 0.4})
+    Traceback (most recent call last):
+    ...
+    edail_trl.errors.InputError: --method drail fixes bias = 0.0; drop --bias or use a method that reads it
+    """
+    spec = method_spec(method)
+    forced = {"exploratory": spec.exploratory, "bias": spec.bias, "negatives": spec.negatives}
+    for name, value in forced.items():
+        if value is not None and name in overrides and overrides[name] != value:
+            flag = "--" + name.replace("_", "-")
+            raise InputError(f"--method {method} fixes {name} = {value}; drop {flag} or use a method that reads it")
 
 
 def apply_method(cfg: Any) -> Any:
@@ -108,12 +127,12 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
     """The discriminator of ``spec`` (None for BC) from the config ``cfg``.
 
     * ``"diffusion"``: ``DiffusionDiscriminator(hidden=cfg.disc_hidden, depth=cfg.disc_depth,
-      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic)`` (Table I widths);
+      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic, common_noise=cfg.disc_common_noise)``
+      (Table I widths);
     * ``"diffail"``: ``DiffAILDiscriminator`` with DiffAIL's own width and depth and ``T = 10``
-      (``cfg.diffail_hidden`` / ``cfg.diffail_depth`` when the config has them), ``num_samples`` and
-      ``antithetic`` from the config;
-    * ``"mlp"``: ``MLPLogitDiscriminator`` (tanh) of the DRAIL code's GAIL size (``cfg.gail_hidden`` /
-      ``cfg.gail_depth`` when present).
+      (:data:`DIFFAIL_HIDDEN`, :data:`DIFFAIL_DEPTH`), ``num_samples`` and ``antithetic`` from the config;
+    * ``"mlp"``: ``MLPLogitDiscriminator`` (tanh) of the DRAIL code's GAIL size (:data:`GAIL_HIDDEN`,
+      :data:`GAIL_DEPTH`).
     """
     kind = spec.discriminator
     if kind is None:
@@ -121,13 +140,11 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
     if kind == "diffusion":
         return DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
                                       num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic,
-                                      common_noise=getattr(cfg, "disc_common_noise", False))
+                                      common_noise=cfg.disc_common_noise)
     if kind == "diffail":
-        return DiffAILDiscriminator(obs_dim, act_dim, hidden=getattr(cfg, "diffail_hidden", DIFFAIL_HIDDEN),
-                                    depth=getattr(cfg, "diffail_depth", DIFFAIL_DEPTH),
+        return DiffAILDiscriminator(obs_dim, act_dim, hidden=DIFFAIL_HIDDEN, depth=DIFFAIL_DEPTH,
                                     num_timesteps=DIFFAIL_TIMESTEPS, num_samples=cfg.disc_num_samples,
                                     antithetic=cfg.disc_antithetic)
     if kind == "mlp":
-        return MLPLogitDiscriminator(obs_dim, act_dim, hidden=getattr(cfg, "gail_hidden", GAIL_HIDDEN),
-                                     depth=getattr(cfg, "gail_depth", GAIL_DEPTH))
+        return MLPLogitDiscriminator(obs_dim, act_dim, hidden=GAIL_HIDDEN, depth=GAIL_DEPTH)
     raise ValueError(f"unknown discriminator kind {kind!r}")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import netrc
+import pickle
 import os
 import tempfile
 from pathlib import Path
@@ -10,6 +11,8 @@ from typing import Any
 
 import torch
 from torchrl.record.loggers import Logger, get_logger
+
+from edail_trl.errors import InputError
 
 
 def wandb_mode() -> str:
@@ -81,15 +84,18 @@ def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load with ``weights_only=True``: a checkpoint can never execute code."""
+    """Load with ``weights_only=True``: a checkpoint can never execute code. A missing, corrupt or unsafe
+    file raises :class:`~edail_trl.errors.InputError` with a one-line message."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise InputError(f"checkpoint {path} does not exist")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # corrupt or unsafe file: one line, no deep traceback
-        raise ValueError(f"cannot load checkpoint {path}: {type(err).__name__}: "
-                         f"{str(err).splitlines()[0] if str(err) else ''}") from None
+    except Exception as err:  # say what is wrong, not torch's advice to load the file unsafely
+        unsafe = isinstance(err, pickle.UnpicklingError) and "GLOBAL" in str(err)  # a class or function to import
+        kind = ("holds objects other than tensors and plain data, which could run code; refused" if unsafe
+                else "is corrupt or not a checkpoint")
+        raise InputError(f"cannot load checkpoint {path}: the file {kind} ({type(err).__name__})") from None
 
 
 def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
@@ -101,7 +107,7 @@ def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
     from .config import Config
 
     if not {"actor", "vecnorm", "config"} <= set(ckpt):
-        raise ValueError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
+        raise InputError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
                          "a BC run's final.pt has no observation normaliser of the env")
     cfg = Config.from_saved(ckpt["config"])
     vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)

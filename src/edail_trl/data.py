@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from edail_trl.errors import InputError
+
 DEMO_DIR = Path(__file__).parent / "assets" / "demos"
 ARRAY_KEYS = ("observation", "action", "next_observation", "done", "episode")
 
@@ -58,11 +60,11 @@ def save_demos(
     n = len(arrays["observation"])
     for key, arr in arrays.items():
         if len(arr) != n:
-            raise ValueError(f"{path}: '{key}' has {len(arr)} rows, 'observation' has {n}")
+            raise InputError(f"{path}: '{key}' has {len(arr)} rows, 'observation' has {n}")
     for key, val in {"task": task, **metadata}.items():
         scalar = np.asarray(val)
         if scalar.ndim != 0 or scalar.dtype == object:
-            raise ValueError(f"{path}: metadata '{key}' must be a scalar str/number, got {val!r}")
+            raise InputError(f"{path}: metadata '{key}' must be a scalar str/number, got {val!r}")
         arrays[key] = scalar
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -71,19 +73,21 @@ def save_demos(
 
 
 def read_demos(path_or_task: str | Path) -> dict[str, np.ndarray]:
-    """The raw arrays of a demo file (``allow_pickle=False``); ``ValueError`` on missing keys."""
+    """The raw arrays of a demo file (``allow_pickle=False``); :class:`~edail_trl.errors.InputError` for a
+    missing, unreadable or incomplete file."""
     path = demo_path(path_or_task)
     if not path.exists():
-        raise FileNotFoundError(f"no demonstration file {path} (task names map to {DEMO_DIR}/<task>.npz)")
+        raise InputError(f"no demonstration file {path} (task names map to {DEMO_DIR}/<task>.npz)")
     try:  # allow_pickle=False: a file holding pickled objects is refused, never executed
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
     except Exception as err:  # corrupt, truncated, not an npz, or pickled objects: one line naming the file
-        raise ValueError(f"{path}: cannot read demonstrations ({type(err).__name__}: "
-                         f"{str(err).splitlines()[0] if str(err) else 'unreadable'})") from None
+        kind = ("it holds pickled objects, which are refused" if "Object arrays" in str(err)
+                else "not a readable .npz file of arrays")
+        raise InputError(f"{path}: cannot read demonstrations: {kind} ({type(err).__name__})") from None
     missing = [k for k in ARRAY_KEYS if k not in data]
     if missing:
-        raise ValueError(f"{path}: missing key(s) {missing}; found {sorted(data)}")
+        raise InputError(f"{path}: missing key(s) {missing}; found {sorted(data)}")
     return data
 
 
@@ -124,7 +128,7 @@ def validate_demos(td: TensorDict, env, *, source: str = "<demos>") -> TensorDic
     equal the env's ``observation_spec["observation"]`` / ``action_spec``; all values finite.
     """
     if td.batch_size.numel() == 0:
-        raise ValueError(f"{source}: demonstrations are empty (batch {list(td.batch_size)})")
+        raise InputError(f"{source}: demonstrations are empty (batch {list(td.batch_size)})")
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = env.action_spec.shape[-1]
     for key, dim, what in (
@@ -134,14 +138,14 @@ def validate_demos(td: TensorDict, env, *, source: str = "<demos>") -> TensorDic
     ):
         val = td.get(key, None)
         if val is None:
-            raise ValueError(f"{source}: missing key {key!r}; found {sorted(map(str, td.keys(True, True)))}")
+            raise InputError(f"{source}: missing key {key!r}; found {sorted(map(str, td.keys(True, True)))}")
         if val.shape[-1] != dim:
-            raise ValueError(
+            raise InputError(
                 f"{source}: key {key!r} has shape {list(val.shape)} but the env's {what} expects [..., {dim}]"
             )
         if not torch.isfinite(val).all():
             bad = int((~torch.isfinite(val)).any(-1).sum())
-            raise ValueError(f"{source}: key {key!r} has {bad} row(s) with non-finite values")
+            raise InputError(f"{source}: key {key!r} has {bad} row(s) with non-finite values")
     return td
 
 
@@ -153,11 +157,11 @@ def subset_demos(td: TensorDict, fraction: float, seed: int) -> TensorDict:
     Rows keep their file order (indices sorted), so episode ids stay readable.
     """
     if not 0.0 < fraction <= 1.0:
-        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+        raise InputError(f"fraction must be in (0, 1], got {fraction}")
     n = td.shape[0]
     count = int(n * fraction)
     if count == 0:
-        raise ValueError(f"fraction {fraction} of {n} pairs selects no pair")
+        raise InputError(f"fraction {fraction} of {n} pairs selects no pair")
     gen = torch.Generator().manual_seed(int(seed))
     idx = torch.randperm(n, generator=gen)[:count].sort().values
     return td[idx]

@@ -28,6 +28,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from edail_trl.envs._torchrl import picklable_factory, wrap_gym
+from edail_trl.errors import InputError
 from edail_trl.envs._wrappers import FiniteObservationGuard
 
 
@@ -84,7 +85,7 @@ def task_spec(task: str) -> TaskSpec:
     try:
         return _REGISTRY[task]
     except (KeyError, TypeError):
-        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}") from None
+        raise InputError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}") from None
 
 
 def admissible_rule(task: str) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -101,7 +102,7 @@ def admissible_rule(task: str) -> Callable[[torch.Tensor], torch.Tensor]:
     spec = task_spec(task)
     if not spec.admissible:
         with_rule = [name for name, s in _REGISTRY.items() if s.admissible]
-        raise ValueError(f"task {task!r} has no admissible-state rule; tasks with one: {', '.join(with_rule)}")
+        raise InputError(f"task {task!r} has no admissible-state rule; tasks with one: {', '.join(with_rule)}")
     return getattr(importlib.import_module(spec.module), spec.admissible)
 
 
