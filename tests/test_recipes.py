@@ -39,6 +39,7 @@ def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Pa
                           "--output-dir", str(tmp_path / "runs"), "--progress", "false"],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
+    assert not out.stderr.strip(), out.stderr[-3000:]  # no warning or notice a user cannot act on
     run = tmp_path / "runs" / "edail_fetchpush_0.01_s0"
     assert (run / "final.pt").is_file() and (run / "checkpoint.pt").is_file()
     offline = list((run / "wandb").glob("offline-run-*"))

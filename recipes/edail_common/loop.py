@@ -196,8 +196,8 @@ def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float
     """
     vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
                             lock=lock)
-    env = TransformedEnv(make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise, **(env_options or {})),
-                         vecnorm)
+    env = make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise, **(env_options or {}))
+    env.append_transform(vecnorm)  # after the task's StepCounter + RewardSum (no nested TransformedEnv)
     if obs_clip:
         env.append_transform(ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip))
     return env

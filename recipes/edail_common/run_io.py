@@ -6,6 +6,7 @@ import netrc
 import pickle
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -111,7 +112,9 @@ def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
                          "a BC run's final.pt has no observation normaliser of the env")
     cfg = Config.from_saved(ckpt["config"])
     vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
-    vecnorm.load_state_dict(ckpt["vecnorm"])
+    with warnings.catch_warnings():  # a standalone normaliser in one process: its "not shared" warning is moot
+        warnings.filterwarnings("ignore", category=UserWarning, message="VecNorm wasn't initialized")
+        vecnorm.load_state_dict(ckpt["vecnorm"])
     norm = FrozenObservationNorm.from_vecnorm(vecnorm, "observation", clip=cfg.obs_clip or None)
     save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo_hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
                 demo_fraction=cfg.demo_fraction, init_noise=cfg.init_noise, frames=int(ckpt["frames"]),

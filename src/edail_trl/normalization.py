@@ -44,6 +44,7 @@ Examples:
 from __future__ import annotations
 
 import math
+import warnings
 from collections import OrderedDict
 from typing import Any
 
@@ -100,6 +101,16 @@ class StableVecNorm(VecNormV2):
         if shared:  # set_extra_state shares what it loads; no other process holds these tensors yet
             self._loc.share_memory_()
             self._var.share_memory_()
+
+    def set_container(self, container: Any) -> None:
+        # VecNormV2 warns that batched envs are experimental; with reduce_batch_dims=True (one set of statistics
+        # for all envs, what the recipes use) this class is tested in that setting, so that warning alone is
+        # silenced here
+        with warnings.catch_warnings():
+            if self.reduce_batch_dims:
+                warnings.filterwarnings("ignore", category=UserWarning, message=f"Support of {type(self).__name__} "
+                                        "for containers with non-empty batch-size is experimental")
+            super().set_container(container)
 
     def _maybe_stateful_init(self, data: TensorDictBase) -> None:
         # called on every step; the statistics are created (in the observations' dtype) only on the first

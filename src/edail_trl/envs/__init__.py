@@ -27,9 +27,22 @@ import gymnasium as gym
 import torch
 from torchrl.envs import EnvBase
 
-from edail_trl.envs._torchrl import picklable_factory, wrap_gym
-from edail_trl.errors import InputError
-from edail_trl.envs._wrappers import FiniteObservationGuard
+
+def _skip_gymnasium_robotics_notice() -> None:
+    """gymnasium-robotics prints a notice on stderr at import about its Adroit envs' rewards, which no task here
+    uses; drop that one entry of its notification table before any task module imports it."""
+    try:
+        import farama_notifications
+    except ImportError:
+        return
+    farama_notifications.notifications.pop("gymnasium_robotics", None)
+
+
+_skip_gymnasium_robotics_notice()
+
+from edail_trl.envs._torchrl import picklable_factory, wrap_gym  # noqa: E402
+from edail_trl.errors import InputError  # noqa: E402
+from edail_trl.envs._wrappers import FiniteObservationGuard  # noqa: E402
 
 
 @dataclass(frozen=True)
