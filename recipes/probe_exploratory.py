@@ -53,7 +53,7 @@ def _vecnorm(ckpt: dict) -> StableVecNorm:
 
 def normaliser(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """(loc, scale) of the observation, as the run's ``StableVecNorm`` computes them from its checkpointed state
-    (in float64 since session 14), in the observations' float32."""
+    (in float64), in the observations' float32."""
     vecnorm = _vecnorm(ckpt)
     return vecnorm.loc["observation"].float(), vecnorm.scale["observation"].float()
 

@@ -14,7 +14,7 @@ subset, it prints:
   normalisations, averaged over ``--draws`` draws), when the run has a diffusion discriminator.
 
 The recipes' count-based normaliser (``--obs-norm-decay 1.0``, the default) moves little late in a run; an EMA
-(``--obs-norm-decay 0.9999``, the default before session 9) follows the policy's state distribution of the last
+(``--obs-norm-decay 0.9999``, an earlier default) follows the policy's state distribution of the last
 few iterations.
 """
 from __future__ import annotations

@@ -158,7 +158,7 @@ def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     env.close()
 
     count_based = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    ema = StableVecNorm(in_keys=["observation"], decay=0.9999, reduce_batch_dims=True)  # the default before session 9
+    ema = StableVecNorm(in_keys=["observation"], decay=0.9999, reduce_batch_dims=True)  # an earlier default
     for vn in (count_based, ema):
         vn._maybe_stateful_init(TensorDict(observation=torch.zeros(8, 1), batch_size=[8]))
         for value, steps in ((0.0, 5000), (1.0, 1250)):  # 40k frames of 0, then 10k frames of 1

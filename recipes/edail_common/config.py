@@ -67,9 +67,9 @@ class Config:
     collector_workers: int = _f(2, "worker processes of the multisync / async collectors")
     obs_norm_decay: float = _f(1.0, "decay per frame of the observation normaliser's running mean/var (1.0: "
                                      "count-based, the reference's VecNormalize; < 1: VecNormV2's EMA, memory "
-                                     "~1/(1-decay) frames, the default before session 9 was 0.9999)")
+                                     "~1/(1-decay) frames; 0.9999 was an earlier default)")
     obs_clip: float = _f(10.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
-                               "batches (reference: 10; 0: no clip, the default before session 9)")
+                               "batches (reference: 10; 0: no clip, an earlier default)")
     train_end_on_success: bool = _f(True, "training episodes end at the first success, as the task does (False: "
                                           "they run on to the time limit, success stays sticky; evaluation keeps "
                                           "the task's protocol; no effect on tasks that never end at success)")
@@ -91,8 +91,8 @@ class Config:
     # --- EDAIL -------------------------------------------------------------------------------------------
     bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
     exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
-    explore_capacity: int = _f(1024, "FIFO capacity of the exploratory buffer (reference: 1024; 4096 "
-                                           "before session 10, docs/concepts.md deviation 4)")
+    explore_capacity: int = _f(1024, "FIFO capacity of the exploratory buffer (reference: 1024; docs/concepts.md, "
+                                     "\"Deviations\", note 4)")
     tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
     explore_sampling: str = _f("without_replacement", "how exploratory batches are drawn: "
                                "'without_replacement' (the reference: each disc update shuffles the buffer "
@@ -106,13 +106,14 @@ class Config:
                                         "before)", choices=("reference", "batch"))
     explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
                                             "per-feature box of normalised observations widened by this "
-                                            "margin (0: off, the paper; docs/concepts.md deviation 20)")
+                                            "margin (0: off, the paper; docs/concepts.md, \"Deviations\", note 20)")
     explore_admissible: bool = _f(False, "a pair is exploratory only in states the task's admissible rule "
                                          "accepts (fetchpush: block on the table; off: the paper; "
-                                         "docs/concepts.md deviation 21)")
+                                         "docs/concepts.md, \"Deviations\", note 21)")
     negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
                                "paper's pi_n, D < tau; it let the exploratory buffer lock onto off-table "
-                               "FetchPush states, docs/results.md)", choices=("below_tau", "all"))
+                               "FetchPush states, docs/experiments/negatives-all-vs-below-tau.md)",
+                               choices=("below_tau", "all"))
     reward_norm: bool = _f(True, "divide the IL reward by the std of its discounted return (reference)")
     # --- PPO ---------------------------------------------------------------------------------------------
     ppo_hidden: int = _f(256, "width of the 2-hidden-layer tanh actor and critic (Table I 'PPO Hidden Dim')")

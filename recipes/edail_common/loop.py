@@ -68,7 +68,7 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: V
     pair's largest ``|normalised feature|`` (NaN when none was selected); ``disc/expert_obs_absmax``: the same
     for the expert set, normalised with the same statistics. A gap of an order of magnitude means D admits
     pairs far outside the data it was trained on, where its score is an extrapolation: on FetchPush 1 % that
-    was the block knocked off the table (docs/results.md).
+    was the block knocked off the table (docs/experiments/exploratory-buffer-fallen-blocks.md).
 
         >>> from torchrl.envs import VecNormV2
         >>> vn = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)

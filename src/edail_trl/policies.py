@@ -1,7 +1,7 @@
 """Actor / critic factory for the PPO learner (and the RL experts).
 
 Follows the reference PPO networks (``rl-toolkit/rlf``, see
-``shared/notes/reference-implementation.md`` §4):
+``lipengcheng-nudt/EDAIL``'s ``rl-toolkit/rlf/rl/model.py`` and ``distributions.py``):
 
 * separate actor and critic MLPs, ``num_layers`` hidden layers of width ``hidden``, tanh;
 * orthogonal init, gain √2 for hidden layers, bias 0;

@@ -1,7 +1,7 @@
 """Reusable PPO update (not a training loop): GAE + stock ``ClipPPOLoss`` + Adam + lr decay.
 
 One :meth:`PPOUpdater.update` call = one PPO iteration of the reference (``rl-toolkit/rlf``,
-``shared/notes/reference-implementation.md`` §4):
+``lipengcheng-nudt/EDAIL``'s ``rl-toolkit/rlf/algos/on_policy/ppo.py`` and ``rollout_storage.py``):
 
 1. GAE (``torchrl.objectives.value.GAE``) is computed **once** on the full rollout
    (``[*envs, T]``, time = last batch dim), with the critic *before* the update, like the
@@ -107,7 +107,7 @@ class PPOUpdater:
         bootstrap_truncation: ``True`` (default): GAE bootstraps from the value at a time-limit end
             (``("next", "terminated")`` stops it). ``False``: every episode end stops it, as in the
             reference for FetchPush, HandRotate and Maze2D, whose time limits sit under other wrappers and
-            so count as true terminals (``shared/notes/reference-implementation.md`` §5). With a mostly
+            so count as true terminals (docs/concepts.md, "Deviations", row 1). With a mostly
             positive per-step reward and episodes that end at success, bootstrapping at the time limit
             makes success cost the whole continuation value (survival bias), not just the steps left.
         bootstrap_success: ``False`` (default, the paper and the reference): a success that ends the
@@ -263,7 +263,7 @@ class PPOUpdater:
 
         In the tasks that end at the first success (FetchPush, HandRotate, Maze2D) these are the success
         steps: a negative value means PPO is taught that reaching the goal was worse than the critic
-        expected, the survival bias of ``shared/notes/pitfalls.md`` §1. NaN when the batch has none.
+        expected: a survival bias where episodes end at success. NaN when the batch has none.
         """
         terminated = batch.get(("next", "terminated"), None)
         if terminated is None or not terminated.any():

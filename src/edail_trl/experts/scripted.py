@@ -118,7 +118,7 @@ class PhasedPushExpert(ScriptedExpert):
 
 
 class ClosedLoopPushExpert(ScriptedExpert):
-    """Closed-loop FetchPush controller (shared/notes/expert-demonstrations.md §1, "v4").
+    """Closed-loop FetchPush controller (docs/experts.md, "v4").
 
     Approach a pre-push point 6 cm behind the block on the goal→block line at a safe height (block + 12 cm),
     descend, push along the line with cross-track correction, slow down near the goal, hold (zero action)
