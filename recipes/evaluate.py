@@ -15,8 +15,8 @@ Given several checkpoints (e.g. the ``checkpoint_<frames>.pt`` that ``--keep-che
 prints one line per checkpoint and then their summary: the mean success rate, its spread between checkpoints
 and the standard error that the episodes alone give the mean (every checkpoint plays the same env seeds, so
 where outcomes correlate across checkpoints this understates it). One checkpoint of an adversarial run samples a
-policy whose success rate wanders from iteration to iteration (docs/experiments/bootstrap-success-positive.md); the mean over
-the last few checkpoints is the steadier figure.
+policy whose success rate wanders from iteration to iteration (docs/experiments/bootstrap-success-positive.md);
+the mean over the last few checkpoints is the steadier figure.
 
 Two swaps separate what moved between two checkpoints of one run: ``--normaliser-from OTHER`` evaluates
 with the other checkpoint's observation statistics, ``--action-std-from OTHER`` with its action std (the

@@ -283,8 +283,8 @@ class DrawAveragedLogit(TensorDictModuleBase):
     """Scores pairs with the mean logit of ``num_draws`` calls of a stochastic discriminator.
 
     A diffusion discriminator's logit is a one-draw Monte-Carlo estimate (one ``(t, eps)`` per pair). On
-    FetchPush rollouts, 55-73 % of its variance across pairs was draw noise (docs/experiments/reward-draw-noise.md); averaging ``K``
-    calls divides that part by ``K``. Use it where D *scores* pairs (the recipes: for the reward), not inside
+    FetchPush rollouts, 55-73 % of its variance across pairs was draw noise
+    (docs/experiments/reward-draw-noise.md); averaging ``K`` calls divides that part by ``K``. Use it where D *scores* pairs (the recipes: for the reward), not inside
     the loss, which keeps the reference's single draw. Same keys as ``module``.
 
     Args:

@@ -10,8 +10,8 @@ difference ``E[x²] - E[x]²`` is rounding noise that can come out *negative*; `
 ``clamp_min(eps)`` keeps. One NaN scale turns that feature of every observation into NaN. In the env that means
 NaN actions in every sub-env at the same step, and MuJoCo's ``QACC`` instability warnings follow. This is what
 stopped the main FetchPush run at 1,966,080 frames: the policy had stopped touching the block, so the block
-height's EMA variance decayed to the float32 rounding level (``docs/experiments/first-main-run.md``). :class:`StableVecNorm`
-clamps the variance at 0 before the square root, so such a feature gets ``scale = eps`` (the normalised value
+height's EMA variance decayed to the float32 rounding level (``docs/experiments/first-main-run.md``).
+:class:`StableVecNorm` clamps the variance at 0 before the square root, so such a feature gets ``scale = eps`` (the normalised value
 is then ``(x - mean) / eps``, as VecNormV2 intends for zero variance).
 
 *A feature far from 0 with a small spread loses its variance over millions of frames.* The count-based

@@ -102,7 +102,8 @@ class DiscriminatorLoss(LossModule):
         negatives: ``"below_tau"`` (default) or ``"all"``. With ``"below_tau"`` a region where ``D >= tau``
             gets positive labels only (from the exploratory buffer), never a negative one, so D there can only
             rise. On FetchPush 1 % that locked D onto states with the block knocked off the table
-            (docs/experiments/negatives-all-vs-below-tau.md); ``"all"`` labels every current agent pair 0, which stops it.
+            (docs/experiments/negatives-all-vs-below-tau.md); ``"all"`` labels every current agent pair 0,
+            which stops it.
         gradient_penalty_coeff: coefficient of :func:`gradient_penalty` (expert vs all agent pairs); 0 = off.
         weighting: ``"pooled"`` (default) or ``"per_source"``.
 
