@@ -162,22 +162,12 @@ def legacy_ppo_update(ppo: Any, batch: Any) -> dict[str, float]:
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=SamplerWithoutReplacement(drop_last=True),
                                 batch_size=n // ppo.num_minibatches)
     rb.extend(flat)
-    params = list(loss_fn.parameters())
     sums: dict[str, float] = {}
     count = 0
     for _ in range(ppo.epochs):
         for mb in rb:
-            out = loss_fn(mb)
-            loss = out["loss_objective"] + out.get("loss_critic", 0.0) + out.get("loss_entropy", 0.0)
-            ppo.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            gn = torch.nn.utils.clip_grad_norm_(params, ppo.max_grad_norm)
-            ppo.optimizer.step()
-            for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction",
-                      "value_clip_fraction", "explained_variance"):
-                if k in out.keys():
-                    sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-            sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+            for k, v in ppo.minibatch_step(mb, loss_fn).items():
+                sums[k] = sums.get(k, 0.0) + v
             count += 1
     ppo.scheduler.step()
     ppo.num_updates += 1

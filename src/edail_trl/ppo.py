@@ -238,6 +238,25 @@ class PPOUpdater:
             yield list(perm[: n // mb * mb].split(mb))
             perm = torch.randperm(n)
 
+    def minibatch_step(self, minibatch: TensorDictBase, loss_module: nn.Module | None = None) -> dict[str, float]:
+        """One gradient step of ``ClipPPOLoss`` (or ``loss_module``, over the same parameters) on ``minibatch``
+        (advantages computed), gradient-norm clipped; returns its metrics (the loss terms, entropy, KL, clip
+        fractions, ``grad_norm``)."""
+        loss_module = self.loss if loss_module is None else loss_module
+        params = list(loss_module.parameters())
+        out = loss_module(minibatch)
+        loss = out["loss_objective"] + out.get("loss_critic", 0.0) + out.get("loss_entropy", 0.0)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None:
+            gn = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        else:
+            gn = torch.nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
+        self.optimizer.step()
+        metrics = {k: float(out[k].detach().mean()) for k in _METRIC_KEYS if k in out.keys()}
+        metrics["grad_norm"] = float(gn)
+        return metrics
+
     @torch.no_grad()
     def compute_advantage(self, batch: TensorDictBase) -> TensorDictBase:
         """GAE on the full rollout (in place) + per-rollout advantage normalisation."""
@@ -306,22 +325,10 @@ class PPOUpdater:
         flat = batch.select(*self._loss_keys, strict=False).reshape(-1)
         sums: dict[str, float] = {}
         count = 0
-        params = list(self.loss.parameters())
         for epoch in self.minibatch_indices(flat.numel()):
             for idx in epoch:
-                out = self.loss(flat[idx])
-                loss = out["loss_objective"] + out.get("loss_critic", 0.0) + out.get("loss_entropy", 0.0)
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if self.max_grad_norm is not None:
-                    gn = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-                else:
-                    gn = torch.nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
-                self.optimizer.step()
-                for k in _METRIC_KEYS:
-                    if k in out.keys():
-                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+                for k, v in self.minibatch_step(flat[idx]).items():
+                    sums[k] = sums.get(k, 0.0) + v
                 count += 1
         self.scheduler.step()
         self.num_updates += 1
