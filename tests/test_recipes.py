@@ -378,7 +378,11 @@ def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
     assert (cfg.obs_norm_decay, cfg.obs_clip, cfg.seed) == (0.9999, 0.0, 7)
 
 
-@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "recipes").glob("*.py")))
+SCRIPTS = sorted(str(p.relative_to(ROOT / "recipes")) for p in [*(ROOT / "recipes").glob("*.py"),
+                                                                  *(ROOT / "recipes" / "expert_search").glob("*.py")])
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_every_script_prints_its_help(script: str, monkeypatch: pytest.MonkeyPatch,
                                       capsys: pytest.CaptureFixture[str]) -> None:
     """``--help`` renders for every script: argparse %-formats help text, so a raw "1 % Push" crashed it."""

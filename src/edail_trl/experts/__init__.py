@@ -57,7 +57,7 @@ def make_expert(task: str, kind: str | None = None) -> ScriptedExpert:
 
 
 def __getattr__(name: str) -> Any:
-    # lazy, so that ``python -m edail_trl.experts.hand_gait`` (or ``ant_gait``) does not import its module twice
+    # lazy: the hand and ant modules (and their MuJoCo sims) load only when one of their experts is asked for
     if name in ("HandGaitExpert", "HandPlannerExpert"):
         from edail_trl.experts import hand_gait
 
