@@ -203,3 +203,36 @@ def test_draw_averaged_logit_shrinks_the_draw_noise() -> None:
 def test_draw_averaged_logit_error() -> None:
     with pytest.raises(ValueError, match="num_draws must be >= 1, got 0"):
         DrawAveragedLogit(DiffusionDiscriminator(3, 2, hidden=8, depth=1), 0)
+
+
+class LabelShiftDenoiser(torch.nn.Module):
+    """eps_hat = label * c: a denoiser whose output depends on the class label only (a parameter so that the
+    discriminator finds its dtype)."""
+
+    def __init__(self, c: float) -> None:
+        super().__init__()
+        self.c = torch.nn.Parameter(torch.tensor(c))
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, label) -> torch.Tensor:
+        label = torch.as_tensor(label, dtype=x_t.dtype)
+        if label.dim():  # one label per row (both branches in one call)
+            label = label.reshape(-1, 1)
+        return (label * self.c).expand_as(x_t)
+
+
+@pytest.mark.parametrize("common_noise", [False, True])
+def test_logit_is_l_minus_minus_l_plus_with_a_label_dependent_denoiser(common_noise: bool) -> None:
+    # eps_hat = c for the expert label, 0 for the agent's: L+ = mean((eps - c)^2), L- = mean(eps^2), so
+    # E[logit] = E[L- - L+] = 1 - (1 + c^2) = -c^2 = -4 for c = 2, whatever the draws; swapped branches give +4,
+    # branches mixed up on one draw give 0
+    torch.manual_seed(0)
+    disc = DiffusionDiscriminator(16, 3, hidden=8, depth=1, common_noise=common_noise)
+    disc.denoiser = LabelShiftDenoiser(2.0)
+    pairs = TensorDict(observation=torch.randn(20_000, 16), action=torch.randn(20_000, 3), batch_size=[20_000])
+    with torch.no_grad():
+        logit = disc(pairs)["disc_logit"]
+    assert logit.mean().item() == pytest.approx(-4.0, abs=0.05)
+    if common_noise:  # the same eps in both branches: logit = 2 c mean(eps) - c^2, so its spread is 2c / sqrt(d)
+        assert logit.std().item() == pytest.approx(4.0 / 19 ** 0.5, rel=0.05)
+    else:  # independent eps: Var = Var(mean eps^2) + Var(mean (eps - c)^2) = (2 + 2 + 4 c^2) / d
+        assert logit.std().item() == pytest.approx((20.0 / 19) ** 0.5, rel=0.05)
