@@ -9,7 +9,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -23,10 +22,11 @@ import aggregate  # noqa: E402
 import grid  # noqa: E402
 import plot_curves  # noqa: E402
 import window_means  # noqa: E402
+from edail_common.config import Config  # noqa: E402
 from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec  # noqa: E402
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
-from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
 from edail_trl.exploration import ExploratorySplit  # noqa: E402
+from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
 from edail_trl.transforms import AsymmetricReward  # noqa: E402
 
 torch.set_num_threads(1)
@@ -34,18 +34,9 @@ torch.set_num_threads(1)
 
 # ---- method table -----------------------------------------------------------------------------------------------
 
-@dataclass
-class Cfg:
-    """The config fields the method table reads (a stand-in for edail_common.config.Config)."""
-
-    method: str = "edail"
-    bias: float = 0.4
-    exploratory: bool = True
-    negatives: str = "below_tau"
-    disc_hidden: int = 32
-    disc_depth: int = 2
-    disc_num_samples: int = 1
-    disc_antithetic: bool = False
+def Cfg(method: str = "edail", **overrides) -> Config:  # noqa: N802  (reads like the class it stands for)
+    """A small real :class:`Config` (negatives ``below_tau``, so that the methods which force ``all`` show)."""
+    return Config(method=method, **{"negatives": "below_tau", "disc_hidden": 32, "disc_depth": 2, **overrides})
 
 
 def test_method_table_forces_the_ablation_values():
