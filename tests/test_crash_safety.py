@@ -47,16 +47,19 @@ def test_sigint_saves_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
 
 
 def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path: Path) -> None:
-    flags = ("--total-frames", "3072", "--checkpoint-interval", "1024", "--reset-at-checkpoint", "true")
-    ref = launch(tmp_path / "ref", *flags)
+    # Both runs share a long schedule (1e6 frames), so the killed one is certainly still running when its first
+    # checkpoint appears; the reference run stops itself at 3,072 frames and the resumed one is stopped there too.
+    # Envs reset at checkpoints, so that the resumed run is bit-identical to the uninterrupted one.
+    flags = ("--total-frames", "1e6", "--checkpoint-interval", "1024", "--reset-at-checkpoint", "true")
+    ref = launch(tmp_path / "ref", *flags, "--stop-at-frames", "3072")
     killed = launch(tmp_path / "killed", *flags)
     run = tmp_path / "killed" / "edail_fetchpush_0.01_s0"
     wait_for(run / "checkpoint.pt", killed)
     os.kill(killed.pid, signal.SIGKILL)
     killed.wait(timeout=60)
     assert ref.wait(timeout=300) == 0, ref.stdout.read()[-3000:]
-    resumed = subprocess.run([sys.executable, *SMOKE, "--resume", str(run / "checkpoint.pt")], cwd=ROOT,
-                             capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run([sys.executable, *SMOKE, "--resume", str(run / "checkpoint.pt"), "--stop-at-frames",
+                              "3072"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     expected = records(tmp_path / "ref" / "edail_fetchpush_0.01_s0" / "metrics.jsonl")
-    assert records(run / "metrics.jsonl") == expected
+    assert records(run / "metrics.jsonl") == expected and expected[-1]["frames"] == 3072

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from edail_trl.data import load_demos, read_demos, validate_demos
 from edail_trl.envs import make_env
@@ -78,24 +79,32 @@ def test_corrupt_demo_file(tmp_path: Path) -> None:
 
 
 class _Exploit:
+    """Unpickling it would create ``target``: the file's existence shows whether code ran."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
     def __reduce__(self):
-        return (Path.touch, (Path("/tmp/edail_trl_pwned"),))
+        return (Path.touch, (self.target,))
 
 
 def test_pickled_objects_in_demos_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "evil.npz"
-    np.savez(path, observation=np.array([_Exploit()], dtype=object), action=np.zeros((1, 2)))
+    np.savez(path, observation=np.array([_Exploit(tmp_path / "pwned")], dtype=object), action=np.zeros((1, 2)))
     with pytest.raises(InputError, match=r"evil\.npz: cannot read demonstrations: it holds pickled objects"):
         read_demos(path)
-    assert not Path("/tmp/edail_trl_pwned").exists()
+    assert not (tmp_path / "pwned").exists()
 
 
 def test_malicious_checkpoint_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "evil.pt"
-    path.write_bytes(pickle.dumps({"actor": _Exploit()}))
-    with pytest.raises(ValueError, match=r"cannot load checkpoint .*evil\.pt"):
+    torch.save({"actor": _Exploit(tmp_path / "pwned")}, path)  # a checkpoint file carrying a callable
+    with pytest.raises(InputError, match=r"cannot load checkpoint .*evil\.pt: the file holds objects other than"):
         load_checkpoint(path)
-    assert not Path("/tmp/edail_trl_pwned").exists()
+    path.write_bytes(pickle.dumps({"actor": _Exploit(tmp_path / "pwned")}))  # a bare pickle of one
+    with pytest.raises(InputError, match=r"cannot load checkpoint .*evil\.pt: the file is corrupt or not a"):
+        load_checkpoint(path)
+    assert not (tmp_path / "pwned").exists()
 
 
 def test_corrupt_and_missing_checkpoint(tmp_path: Path) -> None:
