@@ -28,6 +28,7 @@ def random_policy_returns(episodes: int, seed: int) -> torch.Tensor:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_edail_hopper_return_rises_well_above_random(tmp_path: Path) -> None:
     import edail_hopper
     from edail_common import train
