@@ -44,10 +44,10 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import torch  # noqa: E402
 
 from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
-from edail_common.loop import (  # noqa: E402
-    ACT, OBS, build_components, close_collector, env_vecnorm, imitation_update, make_collector, make_train_env,
-    reseed_collector,
+from edail_common.build import (  # noqa: E402
+    ACT, OBS, build_components, close_collector, env_vecnorm, make_collector, make_train_env, reseed_collector,
 )
+from edail_common.loop import imitation_update  # noqa: E402
 from edail_common.methods import apply_method  # noqa: E402
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.envs import make_gym_env  # noqa: E402

@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config  # noqa: E402
 from edail_common.evaluation import evaluate  # noqa: E402
-from edail_common.loop import OBS, env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
+from edail_common.build import OBS, env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl import load_policy  # noqa: E402

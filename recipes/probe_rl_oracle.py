@@ -30,8 +30,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config, parse_args  # noqa: E402
-from edail_common.loop import (OBS, build_ppo, close_collector, episode_stats, evaluate_now,  # noqa: E402
-                               make_collector, make_envs, reseed_collector)
+from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,  # noqa: E402
+                                reseed_collector)
+from edail_common.loop import episode_stats, evaluate_now  # noqa: E402
 from edail_common.run_io import MetricsRecord, log_metrics  # noqa: E402
 
 from edail_trl.policies import make_actor_critic  # noqa: E402

@@ -112,7 +112,7 @@ def test_config_errors_name_the_field() -> None:
 def test_default_normaliser_is_the_references_vecnormalize() -> None:
     """The recipes' default normaliser is the reference's VecNormalize: count-based statistics, clip +-10,
     in the Config and in ``make_train_env`` alike."""
-    from edail_common.loop import env_vecnorm, make_train_env
+    from edail_common.build import env_vecnorm, make_train_env
     from torchrl.envs import ClipTransform
 
     cfg = Config()
@@ -129,7 +129,7 @@ def test_default_normaliser_is_the_references_vecnormalize() -> None:
 def test_default_exploratory_capacity_is_the_references() -> None:
     """The buffer holds the reference's 1024 pairs, in the Config, in the library's default and in the split
     the loop builds; a saved config keeps the capacity it ran with."""
-    from edail_common.loop import build_components
+    from edail_common.build import build_components
     from torchrl.data import Bounded
 
     from edail_trl.exploration import ExploratorySplit
@@ -145,7 +145,7 @@ def test_obs_norm_options_reach_env_and_expert_batches() -> None:
     """``obs_norm_decay=1`` is count-based (every frame weighs the same); ``obs_clip`` clips the env's
     normalised observations and the expert batches alike."""
     import torch
-    from edail_common.loop import env_vecnorm, make_train_env
+    from edail_common.build import env_vecnorm, make_train_env
     from tensordict import TensorDict
     from edail_trl import StableVecNorm, normalize_observation
 
@@ -197,7 +197,7 @@ def test_exploratory_extent_hand_computed() -> None:
 def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
     """``reward_draws = K > 1`` builds the reward's scorer, the mean of K calls of the trained D; K = 1 uses D
     itself; a smoke run with K = 3 trains end to end."""
-    from edail_common.loop import build_components
+    from edail_common.build import build_components
     from edail_trl.discriminators import DrawAveragedLogit
     from torchrl.data import Bounded
 
@@ -214,7 +214,7 @@ def components_and_rollout(cfg: Config):
     """A 2-env training env of ``cfg``'s task (the caller closes it), the recipe's components and a 16-step
     rollout of its untrained actor."""
     import torch
-    from edail_common.loop import build_components, make_train_env
+    from edail_common.build import build_components, make_train_env
 
     env = make_train_env(cfg.task, 2, 0)
     comps = build_components(cfg, 16, 3, env.action_spec)
@@ -228,7 +228,8 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
     selection) and the reward with ``comps.scorer``: here disc says logit +10 (every pair >= tau) and the scorer
     -10, so every pair is exploratory and the raw reward is -10 + b."""
     import torch
-    from edail_common.loop import env_vecnorm, imitation_update
+    from edail_common.build import env_vecnorm
+    from edail_common.loop import imitation_update
 
     cfg = smoke(tmp_path, reward_draws=4, reward_norm=False)
     env, comps, batch = components_and_rollout(cfg)
@@ -248,7 +249,8 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
     normalised units. With every expert state equal to the batch's first state and D saying "exploratory" to
     all, exactly the pairs within the margin of that state in every entry are selected."""
     import torch
-    from edail_common.loop import env_vecnorm, imitation_update
+    from edail_common.build import env_vecnorm
+    from edail_common.loop import imitation_update
 
     cfg = smoke(tmp_path, explore_support_margin=0.5, reward_norm=False)
     env, comps, batch = components_and_rollout(cfg)
@@ -274,7 +276,8 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     and the split admits only pairs the task's rule accepts (FetchPush: block on the table). With D saying
     "exploratory" to all and the block of some pairs moved below the table, exactly those are refused."""
     import torch
-    from edail_common.loop import env_vecnorm, imitation_update
+    from edail_common.build import env_vecnorm
+    from edail_common.loop import imitation_update
 
     from edail_trl import denormalize_observation
     from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
@@ -299,7 +302,7 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     assert torch.equal(batch["exploratory"].squeeze(-1), ~fallen)
     assert torch.equal(batch["admissible"], ~fallen)
     with pytest.raises(ValueError, match="task 'maze2d' has no admissible-state rule; tasks with one: fetchpush"):
-        from edail_common.loop import build_components
+        from edail_common.build import build_components
         build_components(dataclasses.replace(cfg, task="maze2d"), 6, 2, None)
 
 
@@ -343,7 +346,7 @@ def test_train_end_on_success_false_runs_training_episodes_to_the_time_limit() -
     """``--train-end-on-success false`` reaches the training envs of tasks that end at success, and only those:
     the phased expert's FetchPush episode then succeeds, stays successful and ends at the 60-step limit."""
     from edail_common.config import Config
-    from edail_common.loop import train_env_options
+    from edail_common.build import train_env_options
     from edail_trl.envs import make_env
     from edail_trl.experts import as_policy, make_expert
 

@@ -20,7 +20,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import edail_common.loop as loop  # noqa: E402
 from edail_common import Config  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
-from edail_common.loop import build_components, build_ppo  # noqa: E402
+import edail_common.build as build  # noqa: E402
+from edail_common.build import build_components, build_ppo  # noqa: E402
 from edail_trl.discriminators import DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
 from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
 from edail_trl.trainer import DiscriminatorTrainer  # noqa: E402
@@ -164,14 +165,14 @@ def test_tuned_preset_takes_at_least_four_disc_steps() -> None:
 
 def test_default_batch_is_32_envs_by_128_steps() -> None:
     cfg = recipe_config("fetchpush")
-    train_env, vecnorm, eval_env, _ = loop.make_envs(dataclasses.replace(cfg, eval_episodes=1))
+    train_env, vecnorm, eval_env, _ = build.make_envs(dataclasses.replace(cfg, eval_episodes=1))
     eval_env.close()
     actor, _ = make_actor_critic(16, 3, hidden=8, action_spec=train_env.action_spec)
-    collector = loop.make_collector(cfg, train_env, actor, vecnorm)
+    collector = build.make_collector(cfg, train_env, actor, vecnorm)
     try:
         batch = next(iter(collector))
     finally:
-        loop.close_collector(collector)
+        build.close_collector(collector)
     assert batch.shape == (32, 128)
 
 
@@ -191,7 +192,7 @@ def test_no_env_reset_at_a_checkpoint(tmp_path: Path, monkeypatch: pytest.Monkey
     assert calls == [base.seed]  # once, before the first frame
     calls.clear()
     loop.train(dataclasses.replace(base, run_name="resets", reset_at_checkpoint=True))
-    assert calls == [base.seed + k * loop.ENV_SEED_STRIDE for k in range(5)]  # and at every boundary
+    assert calls == [base.seed + k * build.ENV_SEED_STRIDE for k in range(5)]  # and at every boundary
 
 
 # --- 5. the exploratory positives: the reference's gate, and batches without replacement --------------------

@@ -1,7 +1,8 @@
 """The training configuration: one dataclass, a short note per field, presets, and a CLI parser.
 
 Every recipe (``recipes/edail_<task>.py``) is a :class:`Config` with its task's Table I values and a call to
-:func:`edail_common.loop.train`. Any field can be overridden on the command line (``--field-name value``).
+:func:`edail_common.main` (``train`` after parsing the flags). Any field can be overridden on the command line
+(``--field-name value``).
 """
 from __future__ import annotations
 

@@ -22,31 +22,20 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
+from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv, VecNormV2
 
 from edail_trl import denormalize_observation, normalize_observation
 from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
-from edail_trl.discriminators import DrawAveragedLogit
-from edail_trl.envs import admissible_rule, make_env, task_spec
 from edail_trl.normalization import StableVecNorm
-from edail_trl.objectives import DiscriminatorLoss
-from edail_trl.policies import make_actor_critic
-from edail_trl.ppo import PPOUpdater
-from edail_trl.exploration import ExploratorySplit
-from edail_trl.trainer import DiscriminatorTrainer
-from edail_trl.transforms import AsymmetricReward
 
 from .bc_trainer import train_bc
+from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
+                    load_vecnorm_state, make_collector, make_envs, reseed_collector)
 from .config import Config
 from .evaluation import evaluate
-from .methods import METHODS, apply_method, build_discriminator
+from .methods import METHODS, apply_method
 from .run_io import MetricsRecord, export_policy, load_checkpoint, log_metrics, make_logger, save_checkpoint
-
-OBS, ACT = "observation", "action"
-ADMISSIBLE = "admissible"  # the bool entry ExploratorySplit(admit_key=...) reads with --explore-admissible
-ENV_SEED_STRIDE = 7919  # envs are reseeded at each checkpoint boundary k with seed + k * stride
 
 
 def episode_stats(batch: TensorDictBase) -> dict[str, float]:
@@ -70,6 +59,7 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: V
     pairs far outside the data it was trained on, where its score is an extrapolation: on FetchPush 1 % that
     was the block knocked off the table (docs/experiments/exploratory-buffer-fallen-blocks.md).
 
+        >>> from tensordict import TensorDict
         >>> from torchrl.envs import VecNormV2
         >>> vn = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
         >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[0.0], [2.0]]), batch_size=[2]))
@@ -84,60 +74,6 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: V
     expert_obs = normalize_observation(expert.select(OBS), vecnorm, clip=clip)[OBS]
     return {"disc/exploratory_obs_absmax": absmax(batch[OBS])[selected].mean().item(),
             "disc/expert_obs_absmax": absmax(expert_obs).mean().item()}
-
-
-@dataclasses.dataclass
-class Components:
-    """What one iteration's update uses (built by :func:`build_components`; checkpointed by :meth:`stateful`)."""
-
-    actor: Any
-    critic: Any
-    disc: Any  # scores rollouts for the split (the module the trainer's loss trains)
-    trainer: DiscriminatorTrainer  # the discriminator, its loss and optimiser, and the exploratory split
-    reward: AsymmetricReward
-    ppo: PPOUpdater
-    scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
-    admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
-
-    @property
-    def split(self) -> ExploratorySplit:
-        return self.trainer.split
-
-    def stateful(self) -> dict[str, Any]:
-        return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
-                "disc_optim": self.trainer.optimizer, "split": self.split, "reward": self.reward}
-
-
-def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
-    """The PPO updater of ``cfg`` (stock GAE + ClipPPOLoss, lr decayed linearly to 0 over the run)."""
-    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
-    return PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
-                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
-                      lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
-                      bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
-
-
-def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
-    """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
-    method = METHODS[cfg.method]
-    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
-                                      action_spec=action_spec)
-    disc = build_discriminator(method, cfg, obs_dim, act_dim)
-    disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
-    disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
-    admissible = admissible_rule(cfg.task) if cfg.explore_admissible else None  # fails before any frame
-    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
-                             support_margin=cfg.explore_support_margin or None,
-                             admit_key=ADMISSIBLE if cfg.explore_admissible else None)
-    trainer = DiscriminatorTrainer(disc_loss, disc_optim, split, batch_size=cfg.disc_batch_size,
-                                   epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
-                                   exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
-                                   explore_sampling=cfg.explore_sampling)
-    reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
-                              gamma=cfg.gamma)
-    ppo = build_ppo(cfg, actor, critic)
-    scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
-    return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible)
 
 
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
@@ -182,46 +118,6 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
 
 
-def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
-                   stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 1.0,
-                   obs_clip: float = 10.0, env_options: dict[str, Any] | None = None) -> TransformedEnv:
-    """A training (or evaluation) env: ``make_env`` + ``StableVecNorm`` on the observation (one set of stats for
-    all envs, decay ``obs_norm_decay``; 1.0 is count-based), then a ``ClipTransform`` to ``±obs_clip`` when
-    ``obs_clip > 0``. The defaults are the reference's VecNormalize: count-based, clip 10.
-    :func:`env_vecnorm` finds the normaliser again.
-
-    ``stats``/``lock``: the shared-memory statistics of :func:`share_vecnorm_stats` (collector workers
-    build their env with this module-level function, so every worker updates the same statistics).
-    ``env_options``: task options for ``make_env`` (see :func:`train_env_options`).
-    """
-    vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
-                            lock=lock)
-    env = make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise, **(env_options or {}))
-    env.append_transform(vecnorm)  # after the task's StepCounter + RewardSum (no nested TransformedEnv)
-    if obs_clip:
-        env.append_transform(ClipTransform(in_keys=[OBS], low=-obs_clip, high=obs_clip))
-    return env
-
-
-def train_env_options(cfg: Config) -> dict[str, Any]:
-    """Task options of the *training* envs only: ``end_on_success=False`` when ``cfg.train_end_on_success`` is
-    off and the task ends at success (the evaluation envs always keep the task's protocol)."""
-    if not cfg.train_end_on_success and task_spec(cfg.task).end_on_success:
-        return {"end_on_success": False}
-    return {}
-
-
-def make_envs(cfg: Config) -> tuple[TransformedEnv, StableVecNorm, TransformedEnv, StableVecNorm]:
-    """``(train_env, vecnorm, eval_env, eval_vecnorm)`` of ``cfg``: ``num_envs`` training envs sharing one
-    normaliser (seeds ``seed + i``), and ``eval_episodes`` evaluation envs (seeds ``seed + 10000 + i``) whose
-    normaliser :func:`evaluate_now` loads from the training one."""
-    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
-                               env_options=train_env_options(cfg))
-    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
-    return train_env, env_vecnorm(train_env), eval_env, env_vecnorm(eval_env)
-
-
 def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm: StableVecNorm,
                  vecnorm: StableVecNorm, frames: int) -> dict[str, float]:
     """``eval/success_rate``, ``eval/return``, ``eval/episode_length`` of ``actor`` at ``frames``, with a frozen
@@ -234,88 +130,6 @@ def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm
         torch.manual_seed(cfg.seed + frames)
         result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
     return {f"eval/{k}": v for k, v in result.items()}
-
-
-def env_vecnorm(env: TransformedEnv) -> StableVecNorm:
-    """The observation normaliser of a :func:`make_train_env` env."""
-    return next(t for t in env.transform if isinstance(t, StableVecNorm))
-
-
-def share_vecnorm_stats(vecnorm: VecNormV2) -> TensorDictBase:
-    """Move ``vecnorm``'s statistics (as they are: zeros until the first reset) to shared memory; return them.
-
-    The main process keeps reading the live values (expert normalisation, evaluation, checkpoints) while
-    the collector workers update them.
-    """
-    if not bool(vecnorm.initialized):
-        raise RuntimeError("share_vecnorm_stats: the VecNormV2 has no statistics yet (attach it to the env first)")
-    stats = TensorDict(loc=vecnorm._loc, var=vecnorm._var, count=vecnorm._count).clone().share_memory_()
-    vecnorm.load_state_dict({"initialized": torch.tensor(True),
-                             "_extra_state": stats.flatten_keys(VecNormV2.SEP).to_dict()})
-    return stats
-
-
-def load_vecnorm_state(vecnorm: VecNormV2, state: dict[str, Any]) -> None:
-    """``vecnorm.load_state_dict(state)``, but in place when the statistics are shared with collector workers
-    (``VecNormV2.set_extra_state`` would replace the shared tensors by the checkpoint's)."""
-    if not (bool(vecnorm.initialized) and vecnorm._stats_are_shared()):
-        vecnorm.load_state_dict(state)
-        return
-    saved = TensorDict(state["_extra_state"]).unflatten_keys(VecNormV2.SEP)
-    TensorDict(loc=vecnorm._loc, var=vecnorm._var, count=vecnorm._count).update_(saved)
-
-
-def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: VecNormV2) -> Any:
-    """The training collector of ``cfg.collector`` (batches ``[num_envs, frames_per_batch / num_envs]``).
-
-    * ``"sync"`` (default): ``Collector(train_env, actor)`` in this process, the reference's behaviour.
-    * ``"multisync"``: ``MultiSyncCollector`` of ``collector_workers`` processes with ``num_envs / workers``
-      envs each, concatenated along the env dim. The workers wait while the main process updates, so every
-      batch is collected by the current policy, as in ``"sync"``.
-    * ``"async"``: ``MultiAsyncCollector`` of ``collector_workers`` processes with ``num_envs`` envs each:
-      a worker starts its next batch as soon as it has handed one over, so collection overlaps the update.
-      The policy's weights are in shared memory: the first part of a batch is collected while the previous
-      update is still changing them (every stored ``action_log_prob`` is the one of the weights that acted).
-
-    Both multi-process modes build ``train_env``'s envs in the workers instead (``train_env`` is closed
-    here; it served for the specs) and share ``vecnorm``'s statistics with them. Their step order across
-    processes is the OS scheduler's, so they are not bit-reproducible.
-    """
-    if cfg.collector == "sync":
-        return Collector(train_env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
-                         auto_register_policy_transforms=False)
-    stats = share_vecnorm_stats(vecnorm)
-    train_env.close()
-    workers = cfg.collector_workers
-    per_worker = cfg.num_envs // workers if cfg.collector == "multisync" else cfg.num_envs
-    env_kwargs = [dict(task=cfg.task, num_envs=per_worker, seed=cfg.seed + i * per_worker,
-                       init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock, obs_norm_decay=cfg.obs_norm_decay,
-                       obs_clip=cfg.obs_clip, env_options=train_env_options(cfg)) for i in range(workers)]
-    # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
-    # function itself is cloudpickled, which would copy tensors bound into it.
-    common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
-                  num_threads=cfg.threads, auto_register_policy_transforms=False)
-    if cfg.collector == "multisync":
-        return MultiSyncCollector([make_train_env] * workers, actor, cat_results=0, **common)
-    return MultiAsyncCollector([make_train_env] * workers, actor, **common)
-
-
-def close_collector(collector: Any) -> None:
-    """``collector.shutdown()``, then the shutdown of its weight-sync schemes (torchrl 0.14.1 leaves the
-    multi-process collectors' ``SharedMemWeightSyncScheme`` to ``__del__``, which then hangs the interpreter
-    at exit while starting a queue thread)."""
-    collector.shutdown()
-    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
-        scheme.shutdown()
-
-
-def reseed_collector(cfg: Config, collector: Any, seed: int, *, running: bool) -> None:
-    """``collector.set_seed(seed); collector.reset()``, except for a running ``"async"`` collector, whose
-    workers are mid-batch (its runs are not reproducible anyway)."""
-    if running and cfg.collector == "async":
-        return
-    collector.set_seed(seed)
-    collector.reset()
 
 
 def train(cfg: Config) -> dict[str, float]:
