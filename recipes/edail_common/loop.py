@@ -204,11 +204,12 @@ def train(cfg: Config) -> dict[str, float]:
         return evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
 
     stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
+
+    def stopping() -> bool:  # asked to stop, or at the --stop-at-frames point
+        return stop.requested or bool(cfg.stop_at_frames and frames >= cfg.stop_at_frames)
+
     try:
         collector_iter = iter(collector)
-        def stopping() -> bool:
-            return stop.requested or bool(cfg.stop_at_frames and frames >= cfg.stop_at_frames)
-
         while frames < cfg.total_frames and not stopping():
             # 1. collect
             t0 = time.perf_counter()
