@@ -449,3 +449,12 @@ def test_recipe_module_examples_run(module: str) -> None:
     import importlib
     result = doctest.testmod(importlib.import_module(f"edail_common.{module}"), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_runs_go_to_edail_runs_when_it_is_set(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("EDAIL_RUNS", raising=False)
+    assert Config().output_dir == "runs"
+    monkeypatch.setenv("EDAIL_RUNS", str(tmp_path))
+    assert Config().output_dir == str(tmp_path) and parse_args(Config(), []).output_dir == str(tmp_path)
+    assert parse_args(Config(), ["--output-dir", "elsewhere"]).output_dir == "elsewhere"
+

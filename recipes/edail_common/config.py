@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field, fields
 from typing import Any, get_type_hints
 
@@ -149,7 +150,9 @@ class Config:
     checkpoint_interval: int = _f(500_000, "frames between checkpoints (always one at the end)")
     logger: str = _f("wandb", "wandb (offline unless logged in), csv or none", choices=LOGGERS)
     wandb_project: str = _f("edail_trl", "W&B project")
-    output_dir: str = _f("runs", "runs are written to <output_dir>/<run_name>/")
+    output_dir: str = field(default_factory=lambda: os.environ.get("EDAIL_RUNS", "runs"), metadata={
+        "help": "runs are written to <output_dir>/<run_name>/ (default: $EDAIL_RUNS, else runs/; keep long runs "
+                "outside a checkout that may be replaced)"})
     run_name: str | None = _f(None, "default: <method>_<task>_<fraction>_s<seed>")
     resume: str | None = _f(None, "checkpoint file to continue from (its config is the base; flags override)")
     stop_at_frames: int = _f(0, "checkpoint and exit at the first iteration that reaches this many frames (0: run "
