@@ -32,19 +32,15 @@ import sys
 from pathlib import Path
 
 import torch
-from torchrl.envs import TransformedEnv
-from torchrl.modules import ProbabilisticActor
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
 from edail_common.evaluation import evaluate  # noqa: E402
-from edail_common.build import OBS, env_vecnorm, load_vecnorm_state, make_train_env  # noqa: E402
+from edail_common.restore import frozen_policy_env  # noqa: E402
 from edail_common.run_io import load_checkpoint  # noqa: E402
 
 from edail_trl import load_policy  # noqa: E402
 from edail_trl.envs import make_env  # noqa: E402
-from edail_trl.policies import make_actor_critic  # noqa: E402
 from edail_trl.policy_io import POLICY_FORMAT  # noqa: E402
 
 LOG_STD = "module.0.module.log_std"  # the actor's state-independent log-std in its state_dict
@@ -106,28 +102,6 @@ def summarise(results: list[dict[str, float]]) -> dict[str, float]:
             "success_rate_std": statistics.pstdev(rates),
             "success_se_of_mean": math.sqrt(sum(r["success_se"] ** 2 for r in results)) / n,
             "first_frames": min(r["frames"] for r in results), "last_frames": max(r["frames"] for r in results)}
-
-
-def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
-                      stats: dict | None = None) -> tuple[TransformedEnv, ProbabilisticActor]:
-    """``num_envs`` envs of the checkpoint's task (seeds ``seed + k``) whose normaliser is frozen at the
-    checkpoint's statistics (or ``stats``, another normaliser state), and the checkpoint's actor. The caller
-    closes the env."""
-    cfg = Config.from_saved(ckpt["config"])
-    env = make_train_env(cfg.task, num_envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
-                         obs_clip=cfg.obs_clip)
-    try:
-        vecnorm = env_vecnorm(env)
-        load_vecnorm_state(vecnorm, ckpt["vecnorm"] if stats is None else stats)
-        vecnorm.freeze()
-        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
-                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
-                                     action_spec=env.action_spec)
-        actor.load_state_dict(ckpt["actor"])
-    except BaseException:
-        env.close()
-        raise
-    return env, actor
 
 
 def _adversarial_checkpoint(path: str | Path) -> dict:

@@ -108,7 +108,7 @@ def test_evaluate_checkpoint_rejects_a_bc_checkpoint(tmp_path: Path) -> None:
 
 def test_normaliser_from_loads_the_other_checkpoints_statistics(final_checkpoint: Path, tmp_path: Path,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    import evaluate as evaluate_module
+    import edail_common.restore as restore_module
 
     own = evaluate_checkpoint(final_checkpoint, episodes=2, seed=3)
     assert evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, normaliser_from=final_checkpoint) == own
@@ -119,8 +119,8 @@ def test_normaliser_from_loads_the_other_checkpoints_statistics(final_checkpoint
     shifted = tmp_path / "shifted.pt"
     torch.save(ckpt, shifted)
     loaded = []
-    real = evaluate_module.load_vecnorm_state
-    monkeypatch.setattr(evaluate_module, "load_vecnorm_state", lambda vn, state: (loaded.append(state), real(vn, state)))
+    real = restore_module.load_vecnorm_state
+    monkeypatch.setattr(restore_module, "load_vecnorm_state", lambda vn, state: (loaded.append(state), real(vn, state)))
     evaluate_checkpoint(final_checkpoint, episodes=2, seed=3, normaliser_from=shifted)
     assert torch.equal(loaded[0]["_extra_state"][loc_key], extra[loc_key])
 

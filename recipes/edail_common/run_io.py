@@ -6,7 +6,6 @@ import netrc
 import pickle
 import os
 import tempfile
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -103,20 +102,16 @@ def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
     """Write the policy of an adversarial run's checkpoint (or of the state the loop is about to checkpoint)
     as a standalone policy file (:func:`edail_trl.save_policy`): the actor and the observation statistics
     frozen at the checkpoint, with the run's task, method, seed and frames as metadata."""
-    from edail_trl import FrozenObservationNorm, StableVecNorm, save_policy
+    from edail_trl import FrozenObservationNorm, save_policy
 
-    from .config import Config
+    from .restore import restore_run
 
     if not {"actor", "vecnorm", "config"} <= set(ckpt):
         raise InputError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
                          "a BC run's final.pt has no observation normaliser of the env")
-    cfg = Config.from_saved(ckpt["config"])
-    vecnorm = StableVecNorm(in_keys=["observation"], decay=cfg.obs_norm_decay, reduce_batch_dims=True)
-    with warnings.catch_warnings():  # a standalone normaliser in one process: its "not shared" warning is moot
-        warnings.filterwarnings("ignore", category=UserWarning, message="VecNorm wasn't initialized")
-        vecnorm.load_state_dict(ckpt["vecnorm"])
-    norm = FrozenObservationNorm.from_vecnorm(vecnorm, "observation", clip=cfg.obs_clip or None)
+    run = restore_run(ckpt)
+    cfg = run.cfg
+    norm = FrozenObservationNorm.from_vecnorm(run.vecnorm, "observation", clip=cfg.obs_clip or None)
     save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo_hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
-                demo_fraction=cfg.demo_fraction, init_noise=cfg.init_noise, frames=int(ckpt["frames"]),
-                run_name=cfg.name)
+                demo_fraction=cfg.demo_fraction, init_noise=cfg.init_noise, frames=run.frames, run_name=cfg.name)
     return Path(path)

@@ -1,0 +1,129 @@
+"""A saved run, restored for reading: :func:`restore_run` is what probes and tools use to get at a checkpoint's
+configuration, observation normaliser, discriminator, expert subset, exploratory buffer and policy.
+
+    run = restore_run("runs/edail_fetchpush_0.01_s0/final.pt")
+    disc = run.discriminator()             # the run's D, weights loaded, eval mode
+    z = run.normalise(run.expert()["observation"])    # as the loop normalised its expert batches
+    obs, act = run.buffer_pairs()          # the exploratory buffer, as stored (normalised)
+    obs, act = run.agent_pairs(envs=16, steps=60, seed=0)   # fresh pairs of the run's own policy
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import TransformedEnv
+from torchrl.modules import ProbabilisticActor
+
+from edail_trl import denormalize_observation, normalize_observation
+from edail_trl.data import load_demos, subset_demos
+from edail_trl.exploration import ExploratorySplit
+from edail_trl.normalization import StableVecNorm
+from edail_trl.policies import make_actor_critic
+
+from .build import env_vecnorm, load_vecnorm_state, make_train_env
+from .config import Config
+from .methods import METHODS, build_discriminator
+from .run_io import load_checkpoint
+
+OBS, ACT = "observation", "action"
+
+
+@dataclasses.dataclass
+class RestoredRun:
+    """A checkpoint (``ckpt``, the dict of :func:`~edail_common.run_io.load_checkpoint`) and its ``cfg``."""
+
+    ckpt: dict[str, Any]
+    cfg: Config
+
+    @property
+    def frames(self) -> int:
+        return int(self.ckpt["frames"])
+
+    @functools.cached_property
+    def vecnorm(self) -> StableVecNorm:
+        """The run's observation normaliser with its checkpointed statistics, frozen."""
+        vecnorm = StableVecNorm(in_keys=[OBS], decay=self.cfg.obs_norm_decay, reduce_batch_dims=True)
+        with warnings.catch_warnings():  # a standalone normaliser in one process: its "not shared" warning is moot
+            warnings.filterwarnings("ignore", category=UserWarning, message="VecNorm wasn't initialized")
+            vecnorm.load_state_dict(self.ckpt["vecnorm"])
+        return vecnorm.freeze()
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        """Raw observations as the run's policy and D saw them: its statistics, then its ``obs_clip``."""
+        td = TensorDict({OBS: obs}, batch_size=obs.shape[:-1])
+        return normalize_observation(td, self.vecnorm, clip=self.cfg.obs_clip or None)[OBS]
+
+    def denormalise(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalised observations back to raw ones (an entry clipped at ``obs_clip`` comes back at the clip's
+        edge, not at its raw value)."""
+        return denormalize_observation(TensorDict({OBS: z}, batch_size=z.shape[:-1]), self.vecnorm)[OBS]
+
+    def expert(self) -> TensorDictBase:
+        """The expert pairs the run trained on (raw observations): the loop's own subset of its demos."""
+        demos = load_demos(self.cfg.demos or self.cfg.task)
+        return subset_demos(demos, self.cfg.demo_fraction, seed=self.cfg.seed).select(OBS, ACT)
+
+    def discriminator(self, obs_dim: int | None = None, act_dim: int | None = None) -> torch.nn.Module:
+        """The run's discriminator with its weights, in eval mode (sizes default to the expert data's)."""
+        if obs_dim is None or act_dim is None:
+            expert = self.expert()
+            obs_dim, act_dim = expert[OBS].shape[-1], expert[ACT].shape[-1]
+        disc = build_discriminator(METHODS[self.cfg.method], self.cfg, obs_dim, act_dim)
+        if disc is None:
+            raise ValueError(f"method {self.cfg.method!r} has no discriminator")
+        disc.load_state_dict(self.ckpt["disc"])
+        return disc.eval()
+
+    def buffer_pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(observation, action) of the exploratory buffer, oldest first, as stored (observations normalised
+        with the statistics in force when each pair was selected); empty tensors when nothing was selected."""
+        split = ExploratorySplit(capacity=self.cfg.explore_capacity)
+        split.load_state_dict(self.ckpt["split"])
+        pairs = split.contents()
+        return (torch.empty(0), torch.empty(0)) if pairs is None else (pairs[OBS], pairs[ACT])
+
+    @torch.no_grad()
+    def agent_pairs(self, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised (observation, action) of ``steps`` steps in ``envs`` envs (episodes restart as they end),
+        acted by the run's policy through its frozen normaliser."""
+        env, actor = frozen_policy_env(self.ckpt, envs, seed)
+        try:
+            obs_dim, act_dim = env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1]
+            rollout = env.rollout(steps, actor, break_when_any_done=False)
+        finally:
+            env.close()
+        return rollout[OBS].reshape(-1, obs_dim), rollout[ACT].reshape(-1, act_dim)
+
+
+def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
+                      stats: dict | None = None) -> tuple[TransformedEnv, ProbabilisticActor]:
+    """``num_envs`` envs of the checkpoint's task (seeds ``seed + k``) whose normaliser is frozen at the
+    checkpoint's statistics (or ``stats``, another normaliser state), and the checkpoint's actor. The caller
+    closes the env."""
+    cfg = Config.from_saved(ckpt["config"])
+    env = make_train_env(cfg.task, num_envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
+                         obs_clip=cfg.obs_clip)
+    try:
+        vecnorm = env_vecnorm(env)
+        load_vecnorm_state(vecnorm, ckpt["vecnorm"] if stats is None else stats)
+        vecnorm.freeze()
+        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
+                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                     action_spec=env.action_spec)
+        actor.load_state_dict(ckpt["actor"])
+    except BaseException:
+        env.close()
+        raise
+    return env, actor
+
+
+def restore_run(checkpoint: str | Path | dict[str, Any]) -> RestoredRun:
+    """The run of ``checkpoint`` (a path, or an already loaded checkpoint dict)."""
+    ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    return RestoredRun(ckpt, Config.from_saved(ckpt["config"]))
