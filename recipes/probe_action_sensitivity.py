@@ -23,11 +23,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, build_discriminator  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import denormalise  # noqa: E402
-from probe_reward_noise import agent_pairs, draw_logits  # noqa: E402
+from edail_common.methods import METHODS  # noqa: E402
+from edail_common.restore import draw_logits, restore_run  # noqa: E402
 
 
 def push_phase(raw: torch.Tensor) -> torch.Tensor:
@@ -65,21 +62,19 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    ckpt = load_checkpoint(args.checkpoint)
-    cfg = Config.from_saved(ckpt["config"])
-    if METHODS[cfg.method].discriminator != "diffusion":
+    run = restore_run(args.checkpoint)
+    if METHODS[run.cfg.method].discriminator != "diffusion":
         raise SystemExit("probe_action_sensitivity: needs a diffusion-classifier run (drail/edail), "
-                         f"got {cfg.method!r}")
-    if args.push_phase and cfg.task != "fetchpush":
-        raise SystemExit(f"probe_action_sensitivity: --push-phase reads FetchPush states, got task {cfg.task!r}")
-    obs, act = agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)
+                         f"got {run.cfg.method!r}")
+    if args.push_phase and run.cfg.task != "fetchpush":
+        raise SystemExit(f"probe_action_sensitivity: --push-phase reads FetchPush states, got task {run.cfg.task!r}")
+    obs, act = run.agent_pairs(args.envs, args.steps, args.seed + 123)
     if not 0 <= args.dim < act.shape[-1]:
         raise SystemExit(f"probe_action_sensitivity: --dim must be in [0, {act.shape[-1]}), got {args.dim}")
     if args.push_phase:
-        keep = push_phase(denormalise(obs, ckpt))
+        keep = push_phase(run.denormalise(obs))
         obs, act = obs[keep], act[keep]
-    disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
-    disc.load_state_dict(ckpt["disc"])
+    disc = run.discriminator(obs.shape[-1], act.shape[-1])
     logits, noise = shifted_logits(disc, obs, act, args.dim, args.shifts, args.draws, args.seed)
     result = {"pairs": obs.shape[0], "action_mean": act.mean(0).tolist(), "action_std": act.std(0).tolist(),
               "mean_logit": {f"{k:+g}": v for k, v in logits.items()}, "one_draw_noise": noise}

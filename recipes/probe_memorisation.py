@@ -27,9 +27,8 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, build_discriminator  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normalise  # noqa: E402
+from edail_common.methods import METHODS  # noqa: E402
+from edail_common.restore import restore_run  # noqa: E402
 
 from edail_trl.data import load_demos, subset_demos  # noqa: E402
 
@@ -57,22 +56,21 @@ def mean_d(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, draws: i
     return torch.stack([torch.sigmoid(disc(td.clone())["disc_logit"]) for _ in range(draws)]).mean(0)
 
 
-def memorisation(ckpt: dict, heldout: int = 4096, draws: int = 8, seed: int = 0) -> dict[str, float]:
+def memorisation(ckpt: str | Path | dict, heldout: int = 4096, draws: int = 8, seed: int = 0) -> dict[str, float]:
     """``d_train``, ``d_heldout``, ``gap`` (= d_train − d_heldout) and the fractions ``train_above_tau`` /
-    ``heldout_above_tau`` of pairs with D >= 0.9, for a checkpoint of a diffusion-discriminator run."""
-    cfg = Config.from_saved(ckpt["config"])
-    spec = METHODS[cfg.method]
-    if spec.discriminator != "diffusion":
+    ``heldout_above_tau`` of pairs with D >= 0.9, for a checkpoint (path or loaded dict) of a
+    diffusion-discriminator run."""
+    run = restore_run(ckpt)
+    cfg = run.cfg
+    if METHODS[cfg.method].discriminator != "diffusion":
         raise ValueError(f"method {cfg.method!r} has no diffusion discriminator to probe")
     train, rest = split_demos(cfg, heldout, seed)
     if rest.shape[0] == 0:
         raise ValueError(f"demo_fraction {cfg.demo_fraction} leaves no held-out pair")
-    disc = build_discriminator(spec, cfg, train["observation"].shape[-1], train["action"].shape[-1])
-    disc.load_state_dict(ckpt["disc"])
-    disc.eval()
-    d = {name: mean_d(disc, normalise(td["observation"], ckpt), td["action"], draws, seed)
+    disc = run.discriminator(train["observation"].shape[-1], train["action"].shape[-1])
+    d = {name: mean_d(disc, run.normalise(td["observation"]), td["action"], draws, seed)
          for name, td in (("train", train), ("heldout", rest))}
-    return {"frames": float(ckpt["frames"]), "d_train": d["train"].mean().item(),
+    return {"frames": float(run.frames), "d_train": d["train"].mean().item(),
             "d_heldout": d["heldout"].mean().item(), "gap": (d["train"].mean() - d["heldout"].mean()).item(),
             "train_above_tau": (d["train"] >= TAU_FLOOR).float().mean().item(),
             "heldout_above_tau": (d["heldout"] >= TAU_FLOOR).float().mean().item(),
@@ -91,7 +89,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
     print("| checkpoint | frames | D train | D held-out | gap | train D>=0.9 | held-out D>=0.9 |")
     print("|---|---|---|---|---|---|---|")
     for path in args.checkpoints:
-        r = memorisation(load_checkpoint(path), heldout=args.heldout, draws=args.draws, seed=args.seed)
+        r = memorisation(path, heldout=args.heldout, draws=args.draws, seed=args.seed)
         results.append(r)
         print(f"| {path} | {r['frames']:.0f} | {r['d_train']:.3f} | {r['d_heldout']:.3f} | {r['gap']:+.3f} | "
               f"{r['train_above_tau']:.3f} | {r['heldout_above_tau']:.3f} |")

@@ -28,37 +28,36 @@ from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, build_discriminator  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normalise, normaliser  # noqa: E402
+from edail_common.methods import METHODS  # noqa: E402
+from edail_common.restore import restore_run  # noqa: E402
 
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
 
 
 @torch.no_grad()
-def drift(first: dict, second: dict, draws: int = 16, seed: int = 0) -> dict[str, torch.Tensor | float]:
+def drift(first: str | Path | dict, second: str | Path | dict, draws: int = 16,
+          seed: int = 0) -> dict[str, torch.Tensor | float]:
     """``scale_ratio`` and ``mean_shift`` per feature, ``action_shift`` (mean |Δ action mean| / action std) and
     ``logit_shift`` (mean |Δ logit|, NaN without a diffusion discriminator) on the first checkpoint's expert
-    subset, as described in the module docstring."""
-    cfg = Config.from_saved(first["config"])
-    expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
+    subset, as described in the module docstring (checkpoints as paths or loaded dicts)."""
+    run_a, run_b = restore_run(first), restore_run(second)
+    cfg = run_a.cfg
+    expert = run_a.expert()
     obs, act = expert["observation"], expert["action"]
-    (loc_a, scale_a), (loc_b, scale_b) = normaliser(first), normaliser(second)
+    (loc_a, scale_a), (loc_b, scale_b) = ((run.vecnorm.loc["observation"].float(),
+                                           run.vecnorm.scale["observation"].float()) for run in (run_a, run_b))
     if loc_a.shape != loc_b.shape:
         raise ValueError(f"observation sizes differ: {loc_a.shape[-1]} and {loc_b.shape[-1]}; same run needed")
-    norm_a, norm_b = normalise(obs, first), normalise(obs, second)  # each with its statistics, then its clip
+    norm_a, norm_b = run_a.normalise(obs), run_b.normalise(obs)  # each with its statistics, then its clip
     actor, _ = make_actor_critic(obs.shape[-1], act.shape[-1], hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init)
-    actor.load_state_dict(first["actor"])
+    actor.load_state_dict(run_a.ckpt["actor"])
     net = actor.module[0].module  # obs -> (loc, scale)
     (mu_a, std), (mu_b, _) = net(norm_a), net(norm_b)
     result: dict[str, torch.Tensor | float] = {
         "scale_ratio": scale_b / scale_a, "mean_shift": (loc_b - loc_a) / scale_a,
         "action_shift": ((mu_b - mu_a).abs() / std).mean().item(), "logit_shift": float("nan")}
     if METHODS[cfg.method].discriminator == "diffusion":
-        disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
-        disc.load_state_dict(first["disc"])
+        disc = run_a.discriminator(obs.shape[-1], act.shape[-1])
         shifts = []
         for k in range(draws):  # the same draws for both normalisations: only the statistics differ
             logits = []
@@ -77,9 +76,9 @@ def main(argv: list[str] | None = None) -> dict[str, torch.Tensor | float]:
     p.add_argument("--draws", type=int, default=16, help="(t, eps) draws averaged per logit")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    first, second = load_checkpoint(args.first), load_checkpoint(args.second)
-    result = drift(first, second, draws=args.draws)
-    print(f"{args.first} ({first['frames']} frames) -> statistics of {args.second} ({second['frames']} frames)")
+    first, second = restore_run(args.first), restore_run(args.second)
+    result = drift(first.ckpt, second.ckpt, draws=args.draws)
+    print(f"{args.first} ({first.frames} frames) -> statistics of {args.second} ({second.frames} frames)")
     print("  scale ratio per feature:", [round(v, 3) for v in result["scale_ratio"].tolist()])
     print("  mean shift per feature (old scales):", [round(v, 3) for v in result["mean_shift"].tolist()])
     print(f"  policy: mean |change of the action mean| {result['action_shift']:.3f} action stds")

@@ -33,14 +33,14 @@ from torchrl.envs import RenameTransform
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
 from edail_common.evaluation import first_episodes  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from evaluate import frozen_policy_env  # noqa: E402
-from probe_exploratory import TABLE_Z  # noqa: E402  the block rests at z = 0.425; below 0.40 it left the table
+from edail_common.restore import frozen_policy_env, restore_run  # noqa: E402
+
+from edail_trl.envs.fetch_push import TABLE_TOP_Z  # noqa: E402
 
 GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  # the 16-d DRAIL observation
 CLASSES = ("success", "fell", "untouched", "away", "short")
+TABLE_Z = TABLE_TOP_Z  # the block rests at z = 0.425; below 0.40 it left the table
 
 
 def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -86,14 +86,16 @@ def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor
             "contact_behind": (gripper_from_block * -axis).sum(-1) > 0}
 
 
-def rollout_raw(ckpt: dict, episodes: int, seed: int = 20_000,
+def rollout_raw(ckpt: str | Path | dict, episodes: int, seed: int = 20_000,
                 deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """The raw observations ``[episodes, T + 1, 16]`` of each env's first episode (padded with its last state)
-    and their success flags, from the checkpoint's policy in frozen-normaliser evaluation envs."""
-    cfg = Config.from_saved(ckpt["config"])
-    if cfg.task != "fetchpush":
-        raise ValueError(f"probe_push_failures reads the 16-d fetchpush observation; this run's task is {cfg.task!r}")
-    env, actor = frozen_policy_env(ckpt, episodes, seed)
+    and their success flags, from the checkpoint's (a path or a loaded dict) policy in frozen-normaliser
+    evaluation envs."""
+    run = restore_run(ckpt)
+    if run.cfg.task != "fetchpush":
+        raise ValueError("probe_push_failures reads the 16-d fetchpush observation; this run's task is "
+                         f"{run.cfg.task!r}")
+    env, actor = frozen_policy_env(run.ckpt, episodes, seed)
     try:
         # a copy of the observation before the normaliser sees it (the env's first transform)
         env.insert_transform(0, RenameTransform(["observation"], ["raw_observation"], create_copy=True))
@@ -136,7 +138,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--seed", type=int, default=20_000)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    raw, success = rollout_raw(load_checkpoint(args.checkpoint), args.episodes, args.seed, args.deterministic)
+    raw, success = rollout_raw(args.checkpoint, args.episodes, args.seed, args.deterministic)
     result = summarise(classify(raw, success))
     print(json.dumps({k: round(v, 4) for k, v in result.items()}))
     return result

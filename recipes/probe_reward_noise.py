@@ -22,42 +22,16 @@ import sys
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, build_discriminator  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from evaluate import frozen_policy_env  # noqa: E402
-from probe_exploratory import buffer_pairs, normalise  # noqa: E402
-
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
-
-
-@torch.no_grad()
-def draw_logits(disc, obs: torch.Tensor, act: torch.Tensor, draws: int) -> torch.Tensor:
-    """``[draws, N]``: one-draw logits of every pair, ``draws`` times."""
-    td = TensorDict(observation=obs, action=act, batch_size=[obs.shape[0]])
-    return torch.stack([disc(td.clone())["disc_logit"].squeeze(-1) for _ in range(draws)])
+from edail_common.methods import METHODS  # noqa: E402
+from edail_common.restore import draw_logits, restore_run  # noqa: E402
 
 
 def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
     """P(score of a random positive > score of a random negative)."""
     return (pos[:, None] > neg[None, :]).float().mean().item()
-
-
-@torch.no_grad()
-def agent_pairs(ckpt: dict, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pairs of ``steps`` steps in ``envs`` envs (episodes restart as they end), with the checkpoint's policy
-    and frozen normaliser."""
-    env, actor = frozen_policy_env(ckpt, envs, seed)
-    try:
-        obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
-        rollout = env.rollout(steps, actor, break_when_any_done=False)
-    finally:
-        env.close()
-    return rollout["observation"].reshape(-1, obs_dim), rollout["action"].reshape(-1, act_dim)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -72,21 +46,20 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
 
-    ckpt = load_checkpoint(args.checkpoint)
-    cfg = Config.from_saved(ckpt["config"])
-    if METHODS[cfg.method].discriminator != "diffusion":
-        raise SystemExit(f"probe_reward_noise: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
-    expert = subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
-    sets = {"expert": (normalise(expert["observation"], ckpt), expert["action"]),
-            "agent": agent_pairs(ckpt, args.envs, args.steps, args.seed + 123)}
-    buffer = buffer_pairs(ckpt)
+    run = restore_run(args.checkpoint)
+    if METHODS[run.cfg.method].discriminator != "diffusion":
+        raise SystemExit(f"probe_reward_noise: needs a diffusion-classifier run (drail/edail), "
+                         f"got {run.cfg.method!r}")
+    expert = run.expert()
+    sets = {"expert": (run.normalise(expert["observation"]), expert["action"]),
+            "agent": run.agent_pairs(args.envs, args.steps, args.seed + 123)}
+    buffer = run.buffer_pairs(slot_order=True)  # the order the draws met the pairs in the recorded numbers
     if buffer[0].shape[0]:
         sets["buffer"] = buffer
     obs_dim, act_dim = (v.shape[-1] for v in sets["expert"])
-    disc = build_discriminator(METHODS[cfg.method], cfg, obs_dim, act_dim)
-    disc.load_state_dict(ckpt["disc"])
+    disc = run.discriminator(obs_dim, act_dim)
 
-    print(f"{args.checkpoint}: {ckpt['frames']} frames, {args.draws} one-draw scores per pair")
+    print(f"{args.checkpoint}: {run.frames} frames, {args.draws} one-draw scores per pair")
     logits = {}
     for name, (obs, act) in sets.items():
         logits[name] = draws = draw_logits(disc, obs, act, args.draws)

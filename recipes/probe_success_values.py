@@ -21,10 +21,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
 from edail_common.evaluation import first_episodes  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from evaluate import frozen_policy_env  # noqa: E402
+from edail_common.restore import frozen_policy_env, restore_run  # noqa: E402
+
 from edail_trl.policies import make_actor_critic  # noqa: E402
 
 
@@ -33,10 +32,10 @@ def success_values(path: str | Path, episodes: int = 200, *, seed: int = 20_000)
     checkpoint's policy; envs seeded ``seed + k``, actions drawn from ``torch.manual_seed(seed)``."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    ckpt = load_checkpoint(path)
+    run = restore_run(path)
+    ckpt, cfg = run.ckpt, run.cfg
     if "critic" not in ckpt:
         raise ValueError(f"{path}: needs an adversarial run's checkpoint (with a 'critic'); a BC run has none")
-    cfg = Config.from_saved(ckpt["config"])
     env, actor = frozen_policy_env(ckpt, episodes, seed)
     try:
         _, critic = make_actor_critic(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1],

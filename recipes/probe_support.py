@@ -22,13 +22,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, build_discriminator  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-from probe_exploratory import normalise  # noqa: E402
-from probe_reward_noise import agent_pairs, draw_logits  # noqa: E402
-
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
+from edail_common.methods import METHODS  # noqa: E402
+from edail_common.restore import draw_logits, restore_run  # noqa: E402
 
 FETCHPUSH_ENTRIES = ("grip_x", "grip_y", "grip_z", "block_x", "block_y", "block_z", "rel_x", "rel_y", "rel_z",
                      "finger_r", "finger_l", "block_tilt_x", "block_tilt_y", "goal_x", "goal_y", "goal_z")
@@ -47,17 +42,17 @@ def support_excess(obs: torch.Tensor, expert_obs: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def probe(ckpt: dict, envs: int, margins: list[float], seed: int = 0) -> dict:
-    cfg = Config.from_saved(ckpt["config"])
+def probe(ckpt: str | Path | dict, envs: int, margins: list[float], seed: int = 0) -> dict:
+    """The summary the module docstring describes, for a checkpoint (a path or a loaded dict)."""
+    run = restore_run(ckpt)
+    cfg = run.cfg
     if METHODS[cfg.method].discriminator != "diffusion":
         raise ValueError(f"probe_support: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
     torch.manual_seed(seed)
-    expert = normalise(subset_demos(load_demos(cfg.demos or cfg.task), cfg.demo_fraction, seed=cfg.seed)
-                       ["observation"], ckpt)
-    obs, act = agent_pairs(ckpt, envs, 60, seed + 321)
-    disc = build_discriminator(METHODS[cfg.method], cfg, obs.shape[-1], act.shape[-1])
-    disc.load_state_dict(ckpt["disc"])
-    tau = float(ckpt["split"]["_tau"]) if "split" in ckpt else cfg.tau_min
+    expert = run.normalise(run.expert()["observation"])
+    obs, act = run.agent_pairs(envs, 60, seed + 321)
+    disc = run.discriminator(obs.shape[-1], act.shape[-1])
+    tau = run.split.tau if "split" in run.ckpt else cfg.tau_min
     candidate = torch.sigmoid(draw_logits(disc, obs, act, 1)[0]) >= tau
     excess = support_excess(obs, expert)
     largest = excess.amax(-1)
@@ -69,7 +64,7 @@ def probe(ckpt: dict, envs: int, margins: list[float], seed: int = 0) -> dict:
         return round((largest[mask] <= m).float().mean().item(), 4) if mask.any() else float("nan")
 
     everything = torch.ones_like(candidate)
-    return {"frames": ckpt["frames"], "tau": round(tau, 4), "pairs": len(obs), "candidates": int(candidate.sum()),
+    return {"frames": run.ckpt["frames"], "tau": round(tau, 4), "pairs": len(obs), "candidates": int(candidate.sum()),
             "candidates_admitted": {str(m): share(candidate, m) for m in margins},
             "pairs_admitted": {str(m): share(everything, m) for m in margins},
             f"entries_most_outside_{margins[0]}": {names[i]: round(outside[i].item(), 4) for i in top.tolist()}}
@@ -83,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    result = probe(load_checkpoint(args.checkpoint), args.envs, args.margins, args.seed)
+    result = probe(args.checkpoint, args.envs, args.margins, args.seed)
     print(json.dumps(result))
     return result
 

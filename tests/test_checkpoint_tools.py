@@ -20,12 +20,12 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from edail_common import Config, train  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
+from edail_common.restore import draw_logits, restore_run  # noqa: E402
 from evaluate import evaluate_checkpoint  # noqa: E402
 from evaluate import main as evaluate_main  # noqa: E402
 from evaluate import summarise as summarise_evaluations  # noqa: E402
 from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
 from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
-from probe_exploratory import denormalise, normalise, normaliser  # noqa: E402
 from probe_memorisation import mean_d, memorisation, split_demos  # noqa: E402
 from probe_normaliser_drift import drift  # noqa: E402
 from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
@@ -125,6 +125,12 @@ def test_normaliser_from_loads_the_other_checkpoints_statistics(final_checkpoint
     assert torch.equal(loaded[0]["_extra_state"][loc_key], extra[loc_key])
 
 
+def _statistics(ckpt: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """(loc, scale) of the checkpoint's observation normaliser, in the observations' float32."""
+    vecnorm = restore_run(ckpt).vecnorm
+    return vecnorm.loc["observation"].float(), vecnorm.scale["observation"].float()
+
+
 def test_drift_is_zero_against_itself_and_follows_a_shifted_mean(final_checkpoint: Path) -> None:
     ckpt = torch.load(final_checkpoint, weights_only=True)
     same = drift(ckpt, ckpt, draws=2)
@@ -140,7 +146,7 @@ def test_drift_is_zero_against_itself_and_follows_a_shifted_mean(final_checkpoin
     extra[loc_key][0] = old + 0.01
     extra[var_key][0] += (old + 0.01) ** 2 - old ** 2
     result = drift(ckpt, moved, draws=2)
-    loc, scale = normaliser(ckpt)
+    loc, scale = _statistics(ckpt)
     correction = old / loc[0]
     assert result["mean_shift"][0].item() == pytest.approx(0.01 / correction.item() / scale[0].item(), rel=1e-3)
     assert result["scale_ratio"][0].item() == pytest.approx(1.0, abs=1e-3)
@@ -200,18 +206,55 @@ def test_push_failure_rollout_matches_evaluate(final_checkpoint: Path) -> None:
 
 
 def test_probes_normalise_expert_states_as_the_run_did(final_checkpoint: Path) -> None:
-    """The probes' raw -> normalised map is the run's: its statistics, then its clip (the default +-10)."""
+    """The probes' raw -> normalised map (RestoredRun.normalise) is the run's: its statistics, then its clip
+    (the default +-10)."""
     ckpt = torch.load(final_checkpoint, weights_only=True)
-    loc, scale = normaliser(ckpt)
+    run = restore_run(ckpt)
+    loc, scale = _statistics(ckpt)
     raw = torch.stack([loc + 0.5 * scale, loc + 1e6 * scale, loc - 1e6 * scale])
-    z = normalise(raw, ckpt)
+    z = run.normalise(raw)
     assert torch.allclose(z[0], torch.full((16,), 0.5), atol=1e-4)
     assert torch.equal(z[1], torch.full((16,), 10.0)) and torch.equal(z[2], torch.full((16,), -10.0))
-    back = denormalise(z, ckpt)  # raw again, except that a clipped entry comes back at the clip's edge
+    back = run.denormalise(z)  # raw again, except that a clipped entry comes back at the clip's edge
     assert torch.allclose(back[0], raw[0], rtol=1e-5, atol=1e-5)
     assert torch.allclose(back[1], loc + 10 * scale) and torch.allclose(back[2], loc - 10 * scale)
     unclipped = {**ckpt, "config": {**ckpt["config"], "obs_clip": 0.0}}
-    assert normalise(raw, unclipped)[1].min() > 1e5
+    assert restore_run(unclipped).normalise(raw)[1].min() > 1e5
+
+
+def test_restored_buffer_pairs_oldest_first_or_in_slot_order() -> None:
+    """RestoredRun.buffer_pairs: a wrapped ring buffer's pairs oldest first, or in its slot order (the order the
+    probes score them in, so that each pair meets the (t, eps) draws it met before)."""
+    split = ExploratorySplit(capacity=5)
+    split.buffer.extend(TensorDict(observation=torch.arange(7.0)[:, None], action=-torch.arange(7.0)[:, None],
+                                   batch_size=[7]))  # 7 writes into 5 slots: 5 and 6 overwrote 0 and 1
+    run = restore_run({"config": {"task": "fetchpush", "explore_capacity": 5}, "split": split.state_dict()})
+    obs, act = run.buffer_pairs()
+    assert obs.squeeze(-1).tolist() == [2.0, 3.0, 4.0, 5.0, 6.0] and torch.equal(act, -obs)
+    obs, act = run.buffer_pairs(slot_order=True)
+    assert obs.squeeze(-1).tolist() == [5.0, 6.0, 2.0, 3.0, 4.0] and torch.equal(act, -obs)
+    assert run.split.tau == split.tau
+    empty = restore_run({"config": {"task": "fetchpush", "explore_capacity": 5},
+                         "split": ExploratorySplit(capacity=5).state_dict()})
+    for slot_order in (False, True):
+        assert [t.shape[0] for t in empty.buffer_pairs(slot_order=slot_order)] == [0, 0]
+
+
+def test_draw_logits_stacks_one_draw_logits() -> None:
+    """draw_logits: [draws, N], one call of D per row; their mean is DrawAveragedLogit's score."""
+    from edail_trl import DiffusionDiscriminator, DrawAveragedLogit
+
+    disc = DiffusionDiscriminator(3, 2, hidden=16, depth=1)
+    obs, act = torch.randn(6, 3), torch.randn(6, 2)
+    torch.manual_seed(0)
+    logits = draw_logits(disc, obs, act, 4)
+    torch.manual_seed(0)
+    calls = [disc(TensorDict(observation=obs, action=act, batch_size=[6]))["disc_logit"].squeeze(-1) for _ in range(4)]
+    assert logits.shape == (4, 6) and torch.equal(logits, torch.stack(calls))
+    assert logits.std(0).mean() > 0  # the draws differ: the rows are separate draws
+    torch.manual_seed(0)
+    averaged = DrawAveragedLogit(disc, 4)(TensorDict(observation=obs, action=act, batch_size=[6]))["disc_logit"]
+    assert torch.allclose(logits.mean(0), averaged.squeeze(-1))
 
 
 def test_shifted_logits_by_hand() -> None:

@@ -6,6 +6,7 @@ configuration, observation normaliser, discriminator, expert subset, exploratory
     z = run.normalise(run.expert()["observation"])    # as the loop normalised its expert batches
     obs, act = run.buffer_pairs()          # the exploratory buffer, as stored (normalised)
     obs, act = run.agent_pairs(envs=16, steps=60, seed=0)   # fresh pairs of the run's own policy
+    logits = draw_logits(disc, obs, act, draws=8)           # [8, N]: one-draw logits of every pair
 """
 from __future__ import annotations
 
@@ -80,12 +81,24 @@ class RestoredRun:
         disc.load_state_dict(self.ckpt["disc"])
         return disc.eval()
 
-    def buffer_pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(observation, action) of the exploratory buffer, oldest first, as stored (observations normalised
-        with the statistics in force when each pair was selected); empty tensors when nothing was selected."""
+    @functools.cached_property
+    def split(self) -> ExploratorySplit:
+        """The run's exploratory split with its checkpointed state: ``tau``, the buffer (and the support box of
+        a gated run)."""
         split = ExploratorySplit(capacity=self.cfg.explore_capacity)
         split.load_state_dict(self.ckpt["split"])
-        pairs = split.contents()
+        return split
+
+    def buffer_pairs(self, *, slot_order: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(observation, action) of the exploratory buffer, oldest first, as stored (observations normalised
+        with the statistics in force when each pair was selected); empty tensors when nothing was selected.
+
+        ``slot_order=True``: in the ring buffer's slot order instead (once the buffer has wrapped, the oldest
+        pair sits at the write cursor, not first); the same pairs. A diffusion D draws its (t, eps) per pair in
+        batch order, so its per-pair scores hang on the order: the probes score the buffer in slot order, the
+        order their recorded numbers were made in."""
+        split = self.split
+        pairs = split.buffer[:].select(OBS, ACT) if slot_order and len(split) else split.contents()
         return (torch.empty(0), torch.empty(0)) if pairs is None else (pairs[OBS], pairs[ACT])
 
     @torch.no_grad()
@@ -99,6 +112,15 @@ class RestoredRun:
         finally:
             env.close()
         return rollout[OBS].reshape(-1, obs_dim), rollout[ACT].reshape(-1, act_dim)
+
+
+@torch.no_grad()
+def draw_logits(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, draws: int) -> torch.Tensor:
+    """``[draws, N]``: the one-draw logits of every (observation, action) pair, ``draws`` calls of ``disc``
+    (each on a fresh copy of the pairs; a diffusion D draws one (t, eps) per pair and call). The mean over
+    draws is :class:`edail_trl.DrawAveragedLogit`'s score, up to rounding."""
+    td = TensorDict({OBS: obs, ACT: act}, batch_size=[obs.shape[0]])
+    return torch.stack([disc(td.clone())["disc_logit"].squeeze(-1) for _ in range(draws)])
 
 
 def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
