@@ -43,13 +43,13 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import torch  # noqa: E402
 
-from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
 from edail_common.build import (  # noqa: E402
-    ACT, OBS, build_components, close_collector, env_vecnorm, make_collector, make_train_env, reseed_collector,
+    OBS, build_components, close_collector, env_vecnorm, expert_pairs, make_collector, make_train_env,
+    reseed_collector,
 )
+from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
 from edail_common.loop import imitation_update  # noqa: E402
 from edail_common.methods import apply_method  # noqa: E402
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
 from edail_trl.envs import make_gym_env  # noqa: E402
 
 _CLK = os.sysconf("SC_CLK_TCK")
@@ -57,11 +57,6 @@ _CLK = os.sysconf("SC_CLK_TCK")
 
 # ----------------------------------------------------------------------------------------------- helpers
 @functools.lru_cache(maxsize=4)
-def expert_pairs(demos: str, fraction: float, seed: int) -> Any:
-    """The expert subset train() uses (loaded once per benchmark process)."""
-    return subset_demos(load_demos(demos), fraction, seed=seed).select(OBS, ACT)
-
-
 def recipe_config(task: str) -> Config:
     """The task's recipe config (``recipes/edail_<task>.py``), else ``Config(task=task)``."""
     try:
@@ -183,7 +178,7 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
     vecnorm = env_vecnorm(train_env)
     obs_dim, act_dim = train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1]
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
-    expert = expert_pairs(cfg.demos or cfg.task, cfg.demo_fraction, cfg.seed)
+    expert = expert_pairs(cfg)
     ppo_update: Callable[[Any], Any] = (lambda b: legacy_ppo_update(comps.ppo, b)) if kind.endswith("-before") \
         else comps.ppo.update
     if kind == "collect":

@@ -21,9 +21,8 @@ import edail_common.loop as loop  # noqa: E402
 from edail_common import Config  # noqa: E402
 from edail_common.config import apply_preset  # noqa: E402
 import edail_common.build as build  # noqa: E402
-from edail_common.build import build_components, build_ppo  # noqa: E402
+from edail_common.build import build_components, build_ppo, build_trainer  # noqa: E402
 from edail_trl.discriminators import DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
-from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
 from edail_trl.trainer import DiscriminatorTrainer  # noqa: E402
 from edail_trl.policies import make_actor_critic  # noqa: E402
 from edail_trl.exploration import ExploratorySplit  # noqa: E402
@@ -125,13 +124,10 @@ def test_untrained_logit_spread_independent_vs_shared_draws() -> None:
 # --- 3. the number of discriminator steps per iteration -----------------------------------------------------
 
 def trainer_of(cfg: Config, split: ExploratorySplit | None = None) -> DiscriminatorTrainer:
-    """The recipe's discriminator trainer for ``cfg``, on a small MLP discriminator of 2-d observations."""
-    disc = MLPLogitDiscriminator(2, 1, hidden=8)
-    return DiscriminatorTrainer(DiscriminatorLoss(disc, negatives="all"), torch.optim.Adam(disc.parameters()),
-                                split if split is not None else ExploratorySplit(capacity=1024),
-                                batch_size=cfg.disc_batch_size, epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
-                                exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
-                                explore_sampling=cfg.explore_sampling)
+    """The recipe's discriminator trainer for ``cfg`` (``build_trainer``), on a small MLP discriminator of
+    2-d observations."""
+    return build_trainer(cfg, MLPLogitDiscriminator(2, 1, hidden=8),
+                         split if split is not None else ExploratorySplit(capacity=1024))
 
 
 def disc_steps(cfg: Config, num_expert: int, buffer: int = 0) -> dict[str, float]:

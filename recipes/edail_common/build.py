@@ -11,6 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
+from edail_trl.data import load_demos, subset_demos
 from edail_trl.discriminators import DrawAveragedLogit
 from edail_trl.envs import admissible_rule, make_env, task_spec
 from edail_trl.exploration import ExploratorySplit
@@ -60,22 +61,34 @@ def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
                       bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
 
 
+def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit) -> DiscriminatorTrainer:
+    """The discriminator update of ``cfg``: ``disc``'s loss (negatives, gradient penalty), its Adam optimiser
+    and the schedule, gate and sampling of the exploratory positives from ``split``."""
+    loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
+    return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr), split,
+                                batch_size=cfg.disc_batch_size, epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
+                                exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
+                                explore_sampling=cfg.explore_sampling)
+
+
+def expert_pairs(cfg: Config, demos: TensorDictBase | None = None) -> TensorDictBase:
+    """The expert pairs (raw observations, actions) a run of ``cfg`` trains on: its seed's ``demo_fraction``
+    subset of ``demos``, by default the task's (or ``cfg.demos``') demonstration file."""
+    demos = load_demos(cfg.demos or cfg.task) if demos is None else demos
+    return subset_demos(demos, cfg.demo_fraction, seed=cfg.seed).select(OBS, ACT)
+
+
 def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
     """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
     method = METHODS[cfg.method]
     actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
                                       action_spec=action_spec)
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
-    disc_loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
-    disc_optim = torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr)
     admissible = admissible_rule(cfg.task) if cfg.explore_admissible else None  # fails before any frame
     split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
                              support_margin=cfg.explore_support_margin or None,
                              admit_key=ADMISSIBLE if cfg.explore_admissible else None)
-    trainer = DiscriminatorTrainer(disc_loss, disc_optim, split, batch_size=cfg.disc_batch_size,
-                                   epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
-                                   exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
-                                   explore_sampling=cfg.explore_sampling)
+    trainer = build_trainer(cfg, disc, split)
     reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
                               gamma=cfg.gamma)
     ppo = build_ppo(cfg, actor, critic)

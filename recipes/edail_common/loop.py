@@ -26,12 +26,12 @@ from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv, VecNormV2
 
 from edail_trl import denormalize_observation, normalize_observation
-from edail_trl.data import demo_path, load_demos, subset_demos, validate_demos
+from edail_trl.data import demo_path, load_demos, validate_demos
 from edail_trl.normalization import StableVecNorm
 
 from .bc_trainer import train_bc
 from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
-                    load_vecnorm_state, make_collector, make_envs, reseed_collector)
+                    expert_pairs, load_vecnorm_state, make_collector, make_envs, reseed_collector)
 from .config import Config
 from .evaluation import evaluate
 from .methods import METHODS, apply_method
@@ -150,10 +150,10 @@ def train(cfg: Config) -> dict[str, float]:
     obs_dim = train_env.observation_spec[OBS].shape[-1]
     act_dim = train_env.action_spec.shape[-1]
 
-    # --- demonstrations (raw observations; normalised with the live stats each time they are drawn) ----
+    # --- demonstrations (raw observations; normalised with the live stats once per iteration) ----------
     demos_all = load_demos(cfg.demos or cfg.task)
     validate_demos(demos_all, train_env, source=str(demo_path(cfg.demos or cfg.task)))
-    expert = subset_demos(demos_all, cfg.demo_fraction, seed=cfg.seed).select(OBS, ACT)
+    expert = expert_pairs(cfg, demos_all)
     if expert.batch_size[0] < cfg.disc_batch_size:
         print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc_batch_size}: "
               "expert batches are drawn with replacement")

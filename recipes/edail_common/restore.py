@@ -22,12 +22,11 @@ from torchrl.envs import TransformedEnv
 from torchrl.modules import ProbabilisticActor
 
 from edail_trl import denormalize_observation, normalize_observation
-from edail_trl.data import load_demos, subset_demos
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.normalization import StableVecNorm
 from edail_trl.policies import make_actor_critic
 
-from .build import env_vecnorm, load_vecnorm_state, make_train_env
+from .build import env_vecnorm, expert_pairs, load_vecnorm_state, make_train_env
 from .config import Config
 from .methods import METHODS, build_discriminator
 from .run_io import load_checkpoint
@@ -67,8 +66,7 @@ class RestoredRun:
 
     def expert(self) -> TensorDictBase:
         """The expert pairs the run trained on (raw observations): the loop's own subset of its demos."""
-        demos = load_demos(self.cfg.demos or self.cfg.task)
-        return subset_demos(demos, self.cfg.demo_fraction, seed=self.cfg.seed).select(OBS, ACT)
+        return expert_pairs(self.cfg)
 
     def discriminator(self, obs_dim: int | None = None, act_dim: int | None = None) -> torch.nn.Module:
         """The run's discriminator with its weights, in eval mode (sizes default to the expert data's)."""

@@ -284,8 +284,9 @@ class DrawAveragedLogit(TensorDictModuleBase):
 
     A diffusion discriminator's logit is a one-draw Monte-Carlo estimate (one ``(t, eps)`` per pair). On
     FetchPush rollouts, 55-73 % of its variance across pairs was draw noise
-    (docs/experiments/reward-draw-noise.md); averaging ``K`` calls divides that part by ``K``. Use it where D *scores* pairs (the recipes: for the reward), not inside
-    the loss, which keeps the reference's single draw. Same keys as ``module``.
+    (docs/experiments/reward-draw-noise.md); averaging ``K`` calls divides that part by ``K``. Use it where D
+    *scores* pairs (the recipes: for the reward), not inside the loss, which keeps the reference's single draw.
+    Same keys as ``module``.
 
     Args:
         module: a discriminator writing ``out_keys[0]`` (e.g. :class:`DiffusionDiscriminator`).

@@ -70,12 +70,12 @@ class ExploratorySplit(Transform):
     entry of its ``support_key`` lies within the box of the reference observations given to
     :meth:`update_support` (the expert's, in the batch's units), widened by ``support_margin`` on each side.
     Outside the expert data, D's score is an extrapolation, and a pair admitted there is then trained as a
-    positive, which raises D there further (docs/concepts.md, deviation 20).
+    positive, which raises D there further (docs/concepts.md, "Deviations", note 20).
 
     ``admit_key`` (an option the paper lacks; default None, off): a pair is exploratory only where the bool
     entry ``admit_key`` (``[*B]`` or ``[*B, 1]``, written by the caller, e.g. from a task's
     :func:`~edail_trl.envs.admissible_rule`) is True. It keeps states no expert can be in (a FetchPush block
-    fallen off the table) out of the positive class (docs/concepts.md, deviation 21).
+    fallen off the table) out of the positive class (docs/concepts.md, "Deviations", note 21).
 
     Keyword Args:
         tau_min: lower bound of ``tau``, in ``[0, 1]``. Default 0.9 (reference).

@@ -11,8 +11,8 @@ difference ``E[x²] - E[x]²`` is rounding noise that can come out *negative*; `
 NaN actions in every sub-env at the same step, and MuJoCo's ``QACC`` instability warnings follow. This is what
 stopped the main FetchPush run at 1,966,080 frames: the policy had stopped touching the block, so the block
 height's EMA variance decayed to the float32 rounding level (``docs/experiments/first-main-run.md``).
-:class:`StableVecNorm` clamps the variance at 0 before the square root, so such a feature gets ``scale = eps`` (the normalised value
-is then ``(x - mean) / eps``, as VecNormV2 intends for zero variance).
+:class:`StableVecNorm` clamps the variance at 0 before the square root, so such a feature gets ``scale = eps``
+(the normalised value is then ``(x - mean) / eps``, as VecNormV2 intends for zero variance).
 
 *A feature far from 0 with a small spread loses its variance over millions of frames.* The count-based
 update ``E[x²] += n/count · (mean(x²) - E[x²])`` adds, at 4M frames, about 1e-7 to a value near 1.86 (FetchPush's
@@ -54,7 +54,8 @@ from tensordict.utils import unravel_key
 from torch import nn
 from torchrl.envs import VecNormV2
 
-__all__ = ["FrozenObservationNorm", "StableVecNorm", "denormalize_observation", "normalize_observation", "standardize"]
+__all__ = ["FrozenObservationNorm", "StableVecNorm", "denormalize_observation", "normalize_observation",
+           "standardize"]
 
 
 def _bias_correction(vecnorm: VecNormV2, count: TensorDictBase, like: TensorDictBase):

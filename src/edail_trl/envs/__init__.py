@@ -41,8 +41,8 @@ def _skip_gymnasium_robotics_notice() -> None:
 _skip_gymnasium_robotics_notice()
 
 from edail_trl.envs._torchrl import picklable_factory, wrap_gym  # noqa: E402
-from edail_trl.errors import InputError  # noqa: E402
 from edail_trl.envs._wrappers import FiniteObservationGuard  # noqa: E402
+from edail_trl.errors import InputError  # noqa: E402
 
 
 @dataclass(frozen=True)
