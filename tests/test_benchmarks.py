@@ -75,7 +75,7 @@ def _batch(n_envs: int = 4, steps: int = 64, obs_dim: int = 5, act_dim: int = 2)
 
 @pytest.mark.parametrize("epochs,minibatches", [(3, 8), (2, 7)])
 def test_ppo_minibatch_loop_matches_the_replay_buffer_version(epochs: int, minibatches: int) -> None:
-    """PPOUpdater's randperm minibatches = the previous TensorDictReplayBuffer loop: same numbers, same RNG."""
+    """PPOUpdater's sampler over the flat batch = the previous TensorDictReplayBuffer loop: same numbers, same RNG."""
     torch.manual_seed(0)
     actor, critic = make_actor_critic(5, 2, hidden=16)
     kw = dict(epochs=epochs, num_minibatches=minibatches, lr=1e-3, total_updates=10, entropy_coeff=1e-3)

@@ -10,12 +10,11 @@ One :meth:`PPOUpdater.update` call = one PPO iteration of the reference (``rl-to
    ``("next","done")`` only cuts the trace).
 2. The advantage is normalised **per rollout** (``(A - mean) / (std + 1e-5)``, reference
    ``rollout_storage.py``), so ``ClipPPOLoss(normalize_advantage=False)``.
-3. ``epochs`` passes over ``num_minibatches`` minibatches drawn without replacement
-   (``drop_last``): a ``torch.randperm`` of the flat batch per epoch, indexed directly. This draws
-   exactly the minibatches of ``TensorDictReplayBuffer`` + ``SamplerWithoutReplacement(drop_last=True)``
-   (same permutations, same RNG consumption: the sampler draws the next epoch's permutation as soon as
-   one runs out, so ``epochs + 1`` per update), without the buffer's copy and sampling overhead; only
-   the entries the loss reads are indexed (see docs/benchmarks.md).
+3. ``epochs`` passes over ``num_minibatches`` minibatches drawn without replacement (``drop_last``) by
+   TorchRL's ``SamplerWithoutReplacement`` over a ``TensorStorage`` that wraps the flat batch (no copy);
+   the minibatches index the batch directly, selecting only the entries the loss reads, instead of going
+   through a replay buffer's ``extend``/``sample`` copies: the same minibatches and RNG consumption as the
+   buffer, without its copying cost (docs/benchmarks.md).
 4. loss = ``loss_objective + loss_critic + loss_entropy``; grad-norm clip ``max_grad_norm``
    on all actor + critic parameters; Adam step.
 5. The learning rate decays linearly: update ``k`` (0-based) uses ``lr * (1 - k / total_updates)``
@@ -58,6 +57,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
+from torchrl.data.replay_buffers import SamplerWithoutReplacement, TensorStorage
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -223,20 +223,27 @@ class PPOUpdater:
     def lr(self) -> float:
         return float(self.optimizer.param_groups[0]["lr"])
 
-    def minibatch_indices(self, n: int) -> Iterator[list[torch.Tensor]]:
-        """Yields, per epoch, the index tensors of its ``n // (n // num_minibatches)`` minibatches.
+    def minibatches(self, flat: TensorDictBase) -> Iterator[TensorDictBase]:
+        """The update's minibatches of the flat batch: ``epochs`` passes of ``len(flat) // mb`` disjoint
+        minibatches of ``mb = len(flat) // num_minibatches`` frames each, from one
+        ``SamplerWithoutReplacement(drop_last=True)`` (a new permutation whenever one runs out).
 
-        Same permutations, drawn at the same points, as ``SamplerWithoutReplacement(drop_last=True)``
-        iterated ``epochs`` times from empty: one ``torch.randperm(n)`` before the first minibatch and one
-        each time an epoch runs out (also after the last one), so ``epochs + 1`` per update.
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from edail_trl.policies import make_actor_critic
+        >>> ppo = PPOUpdater(*make_actor_critic(4, 2, hidden=8), epochs=2, num_minibatches=4)
+        >>> mbs = [mb["i"] for mb in ppo.minibatches(TensorDict(i=torch.arange(10), batch_size=[10]))]
+        >>> len(mbs), len(mbs[0]), len(torch.cat(mbs[:5]).unique())   # 2 epochs x 5 of 2 frames, disjoint
+        (10, 2, 10)
         """
+        n = flat.numel()
         mb = n // self.num_minibatches
         if mb < 1:
             raise ValueError(f"batch of {n} frames is smaller than num_minibatches={self.num_minibatches}")
-        perm = torch.randperm(n)
-        for _ in range(self.epochs):
-            yield list(perm[: n // mb * mb].split(mb))
-            perm = torch.randperm(n)
+        storage, sampler = TensorStorage(flat), SamplerWithoutReplacement(drop_last=True)
+        for _ in range(self.epochs * (n // mb)):
+            idx, _info = sampler.sample(storage, mb)
+            yield flat[idx]
 
     def minibatch_step(self, minibatch: TensorDictBase, loss_module: nn.Module | None = None) -> dict[str, float]:
         """One gradient step of ``ClipPPOLoss`` (or ``loss_module``, over the same parameters) on ``minibatch``
@@ -325,11 +332,10 @@ class PPOUpdater:
         flat = batch.select(*self._loss_keys, strict=False).reshape(-1)
         sums: dict[str, float] = {}
         count = 0
-        for epoch in self.minibatch_indices(flat.numel()):
-            for idx in epoch:
-                for k, v in self.minibatch_step(flat[idx]).items():
-                    sums[k] = sums.get(k, 0.0) + v
-                count += 1
+        for minibatch in self.minibatches(flat):
+            for k, v in self.minibatch_step(minibatch).items():
+                sums[k] = sums.get(k, 0.0) + v
+            count += 1
         self.scheduler.step()
         self.num_updates += 1
         metrics = {k: s / max(count, 1) for k, s in sums.items()}
