@@ -24,7 +24,6 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from edail_common.config import COLLECTORS, apply_preset  # noqa: E402
 from edail_common.loop import train  # noqa: E402

@@ -28,20 +28,17 @@ import argparse
 import json
 import math
 import statistics
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.evaluation import evaluate
+from edail_common.restore import frozen_policy_env
+from edail_common.run_io import load_checkpoint
 
-from edail_common.evaluation import evaluate  # noqa: E402
-from edail_common.restore import frozen_policy_env  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
-
-from edail_trl import load_policy  # noqa: E402
-from edail_trl.envs import make_env  # noqa: E402
-from edail_trl.policy_io import POLICY_FORMAT  # noqa: E402
+from edail_trl import load_policy
+from edail_trl.envs import make_env
+from edail_trl.policy_io import POLICY_FORMAT
 
 LOG_STD = "module.0.module.log_std"  # the actor's state-independent log-std in its state_dict
 

@@ -8,12 +8,9 @@ Every run also writes its final policy as ``<run>/policy.pt``. ``recipes/evaluat
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from edail_common.run_io import export_policy, load_checkpoint  # noqa: E402
+from edail_common.run_io import export_policy, load_checkpoint
 
 
 def main(argv: list[str] | None = None) -> Path:

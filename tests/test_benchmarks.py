@@ -13,15 +13,13 @@ import torch
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import throughput  # noqa: E402
-from edail_common import Config, parse_args, train  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
+import throughput
+from edail_common import Config, parse_args, train
+from edail_common.config import apply_preset
 
-from edail_trl.policies import make_actor_critic  # noqa: E402
-from edail_trl.ppo import PPOUpdater  # noqa: E402
+from edail_trl.policies import make_actor_critic
+from edail_trl.ppo import PPOUpdater
 
 
 def _run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:

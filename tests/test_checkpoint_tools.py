@@ -1,14 +1,13 @@
 """Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
-recipes/probe_normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
-recipes/probe_push_failures.py (how FetchPush episodes fail), recipes/probe_action_sensitivity.py (how
-sharply D scores an action change), recipes/probe_support.py (what the support gate would refuse) and
-recipes/probe_success_values.py (the critic's values where episodes succeed) and recipes/probe_memorisation.py (D on the
+recipes/probes/normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
+recipes/probes/push_failures.py (how FetchPush episodes fail), recipes/probes/action_sensitivity.py (how
+sharply D scores an action change), recipes/probes/support.py (what the support gate would refuse) and
+recipes/probes/success_values.py (the critic's values where episodes succeed) and recipes/probes/memorisation.py (D on the
 expert pairs a run trained on against held-out ones)."""
 from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,25 +15,24 @@ import torch
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from edail_common import Config, train  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
-from edail_common.restore import draw_logits, restore_run  # noqa: E402
-from evaluate import evaluate_checkpoint  # noqa: E402
-from evaluate import main as evaluate_main  # noqa: E402
-from evaluate import summarise as summarise_evaluations  # noqa: E402
-from probe_action_sensitivity import main as action_sensitivity  # noqa: E402
-from probe_action_sensitivity import push_phase, shifted_logits  # noqa: E402
-from probe_memorisation import mean_d, memorisation, split_demos  # noqa: E402
-from probe_normaliser_drift import drift  # noqa: E402
-from probe_push_failures import CLASSES, classify, rollout_raw, summarise  # noqa: E402
-from probe_success_values import success_values  # noqa: E402
-from probe_support import probe as probe_support  # noqa: E402
-from probe_support import support_excess  # noqa: E402
+from edail_common import Config, train
+from edail_common.config import apply_preset
+from edail_common.restore import draw_logits, restore_run
+from evaluate import evaluate_checkpoint
+from evaluate import main as evaluate_main
+from evaluate import summarise as summarise_evaluations
+from probes.action_sensitivity import main as action_sensitivity
+from probes.action_sensitivity import push_phase, shifted_logits
+from probes.memorisation import mean_d, memorisation, split_demos
+from probes.normaliser_drift import drift
+from probes.push_failures import CLASSES, classify, rollout_raw, summarise
+from probes.success_values import success_values
+from probes.support import probe as probe_support
+from probes.support import support_excess
 
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
-from edail_trl.exploration import ExploratorySplit  # noqa: E402
+from edail_trl.data import load_demos, subset_demos
+from edail_trl.exploration import ExploratorySplit
 
 
 @pytest.fixture(scope="module")
@@ -291,7 +289,7 @@ def test_action_sensitivity_runs_on_a_checkpoint(final_checkpoint: Path) -> None
 
 
 def test_support_excess_is_the_margin_the_library_gate_needs() -> None:
-    """A pair passes ExploratorySplit(support_margin=m) exactly when probe_support's largest excess is <= m."""
+    """A pair passes ExploratorySplit(support_margin=m) exactly when probes.support's largest excess is <= m."""
     torch.manual_seed(0)
     expert, obs = torch.randn(50, 4), 2 * torch.randn(200, 4)
     largest = support_excess(obs, expert).amax(-1)

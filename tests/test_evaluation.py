@@ -1,16 +1,12 @@
 """The recipes' evaluation iterator: every env's first episode ends exactly once, at its own step count."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 from torchrl.envs import Compose, GymEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
-from edail_common.evaluation import first_episodes  # noqa: E402
+from edail_common.evaluation import first_episodes
 
 
 def _cartpoles(n: int) -> TransformedEnv:

@@ -10,17 +10,15 @@ import dataclasses
 import json
 import os
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from edail_common import Config, parse_args, train  # noqa: E402
-from edail_common.config import PRESETS, apply_preset  # noqa: E402
+from edail_common import Config, parse_args, train
+from edail_common.config import PRESETS, apply_preset
 
 WRITE = os.environ.get("EDAIL_WRITE_GOLDEN") == "1"
 

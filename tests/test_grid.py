@@ -16,18 +16,17 @@ import torch
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-import aggregate  # noqa: E402
-import grid  # noqa: E402
-import plot_curves  # noqa: E402
-import window_means  # noqa: E402
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec  # noqa: E402
-from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
-from edail_trl.exploration import ExploratorySplit  # noqa: E402
-from edail_trl.objectives import DiscriminatorLoss  # noqa: E402
-from edail_trl.transforms import AsymmetricReward  # noqa: E402
+import aggregate
+import grid
+import plot_curves
+import window_means
+from edail_common.config import Config
+from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec
+from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
+from edail_trl.exploration import ExploratorySplit
+from edail_trl.objectives import DiscriminatorLoss
+from edail_trl.transforms import AsymmetricReward
 
 torch.set_num_threads(1)
 

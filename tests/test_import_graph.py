@@ -46,3 +46,27 @@ def test_library_never_imports_recipe_code() -> None:
     for path in SRC.rglob("*.py"):
         text = path.read_text()
         assert "edail_common" not in text.replace("``edail_common``", ""), path
+
+
+RECIPES = SRC.parents[1] / "recipes"
+
+
+def test_probes_import_no_other_probe() -> None:
+    """Probes share code through edail_common and the library only (recipes/probes/__init__.py)."""
+    probes = sorted((RECIPES / "probes").glob("*.py"))
+    assert len(probes) > 5
+    for path in probes:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            assert not any(n.split(".")[0] == "probes" for n in names), (path, names)
+
+
+def test_no_sys_path_edits_in_recipes_or_tests() -> None:
+    """Recipe scripts import their neighbours because Python puts a script's folder on the path (probes run
+    through recipes/probe.py); tests get recipes/ and benchmarks/ from pytest's ``pythonpath``
+    (pyproject.toml). Only the benchmark scripts, which live beside recipes/, add it."""
+    root = SRC.parents[1]
+    for path in [*RECIPES.rglob("*.py"), *(root / "tests").glob("*.py")]:
+        if path.name != "test_import_graph.py":
+            assert "sys.path.insert" not in path.read_text(), path

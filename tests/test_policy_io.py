@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,15 +10,14 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-import evaluate  # noqa: E402
-import export_policy  # noqa: E402
-from edail_common import Config, train  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
+import evaluate
+import export_policy
+from edail_common import Config, train
+from edail_common.config import apply_preset
 
-from edail_trl import FrozenObservationNorm, load_policy, save_policy  # noqa: E402
-from edail_trl.policies import make_actor_critic  # noqa: E402
+from edail_trl import FrozenObservationNorm, load_policy, save_policy
+from edail_trl.policies import make_actor_critic
 
 
 def saved_policy(tmp_path: Path) -> tuple[Path, torch.nn.Module]:

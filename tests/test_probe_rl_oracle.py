@@ -1,8 +1,7 @@
-"""The RL-oracle probe: PPO of the recipes on the task's own reward (recipes/probe_rl_oracle.py)."""
+"""The RL-oracle probe: PPO of the recipes on the task's own reward (recipes/probes/rl_oracle.py)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -10,9 +9,8 @@ import torch
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from probe_rl_oracle import main, oracle_reward  # noqa: E402
+from probes.rl_oracle import main, oracle_reward
 
 
 def test_oracle_reward_is_the_success_flag_or_the_env_reward() -> None:

@@ -12,10 +12,9 @@ import pytest
 from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from edail_common import Config, parse_args, train  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
+from edail_common import Config, parse_args, train
+from edail_common.config import apply_preset
 
 
 def rows(run_dir: Path) -> list[dict]:
@@ -49,7 +48,7 @@ def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Pa
     for key in ("disc/loss", "disc/tau", "disc/buffer_size", "disc/exploratory_fraction", "reward/mean",
                 "reward/std", "time/fps", "ppo/loss_objective", "disc/accuracy_expert", "disc/expert_obs_absmax"):
         assert key in records[0], key
-    probe = subprocess.run([sys.executable, "recipes/probe_exploratory.py", str(run / "final.pt"), "--draws", "2",
+    probe = subprocess.run([sys.executable, "recipes/probe.py", "exploratory", str(run / "final.pt"), "--draws", "2",
                             "--agent-envs", "2"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0, probe.stderr[-3000:]
     assert "with the block below the table" in probe.stdout and "expert subset: D 0." in probe.stdout
@@ -383,6 +382,7 @@ def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
 
 SCRIPTS = sorted(str(p.relative_to(ROOT / "recipes")) for p in [*(ROOT / "recipes").glob("*.py"),
                                                                   *(ROOT / "recipes" / "expert_search").glob("*.py")])
+PROBES = sorted(p.stem for p in (ROOT / "recipes" / "probes").glob("*.py") if p.stem != "__init__")
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -395,6 +395,30 @@ def test_every_script_prints_its_help(script: str, monkeypatch: pytest.MonkeyPat
         runpy.run_path(str(ROOT / "recipes" / script), run_name="__main__")
     assert exit_info.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("probe", PROBES)
+def test_every_probe_prints_its_help_and_is_listed(probe: str, monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import runpy
+    monkeypatch.setattr(sys, "argv", ["probe.py", "--help"])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(ROOT / "recipes" / "probe.py"), run_name="__main__")
+    assert exit_info.value.code == 0 and f"  {probe} " in capsys.readouterr().out
+    monkeypatch.setattr(sys, "argv", ["probe.py", probe, "--help"])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(ROOT / "recipes" / "probe.py"), run_name="__main__")
+    assert exit_info.value.code == 0
+    assert f"usage: probe.py {probe}" in capsys.readouterr().out
+
+
+def test_probe_refuses_an_unknown_probe(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import runpy
+    monkeypatch.setattr(sys, "argv", ["probe.py", "nope"])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(ROOT / "recipes" / "probe.py"), run_name="__main__")
+    assert exit_info.value.code == 2
+    assert "probe.py: error: unknown probe 'nope'; probes: action_sensitivity," in capsys.readouterr().err
 
 
 def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_path: Path,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,17 +14,16 @@ from torch import nn
 from torchrl.modules import ValueOperator
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-import edail_common.loop as loop  # noqa: E402
-from edail_common import Config  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
-import edail_common.build as build  # noqa: E402
-from edail_common.build import build_components, build_ppo, build_trainer  # noqa: E402
-from edail_trl.discriminators import DiffusionDiscriminator, MLPLogitDiscriminator  # noqa: E402
-from edail_trl.trainer import DiscriminatorTrainer  # noqa: E402
-from edail_trl.policies import make_actor_critic  # noqa: E402
-from edail_trl.exploration import ExploratorySplit  # noqa: E402
+import edail_common.loop as loop
+from edail_common import Config
+from edail_common.config import apply_preset
+import edail_common.build as build
+from edail_common.build import build_components, build_ppo, build_trainer
+from edail_trl.discriminators import DiffusionDiscriminator, MLPLogitDiscriminator
+from edail_trl.trainer import DiscriminatorTrainer
+from edail_trl.policies import make_actor_critic
+from edail_trl.exploration import ExploratorySplit
 
 GAMMA = 0.99
 

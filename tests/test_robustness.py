@@ -15,10 +15,9 @@ from edail_trl.envs import make_env
 from edail_trl.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-from edail_common import Config, parse_args, train  # noqa: E402
-from edail_common.config import apply_preset  # noqa: E402
-from edail_common.run_io import load_checkpoint  # noqa: E402
+from edail_common import Config, parse_args, train
+from edail_common.config import apply_preset
+from edail_common.run_io import load_checkpoint
 
 
 def write_demos(path: Path, n: int = 8, obs_dim: int = 6, act_dim: int = 2, **changes) -> Path:

@@ -3,13 +3,11 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from screening_summary import main, summarise_run  # noqa: E402
+from screening_summary import main, summarise_run
 
 
 def rows() -> list[dict]:

@@ -1,8 +1,8 @@
 """Where a policy's exploratory candidates lie relative to the expert data: what the support gate would refuse.
 
-    python recipes/probe_support.py runs/<edail run>/checkpoint.pt --envs 32 --margins 1 2 3
+    python recipes/probe.py support runs/<edail run>/checkpoint.pt --envs 32 --margins 1 2 3
 
-The checkpoint's policy plays ``--envs`` envs for 60 steps (frozen normaliser, as ``probe_reward_noise``). Its
+The checkpoint's policy plays ``--envs`` envs for 60 steps (frozen normaliser, as ``probes.reward_noise``). Its
 *candidates* are the pairs the run's ``ExploratorySplit`` would select: one-draw ``D >= tau``, with the
 checkpoint's ``tau``. For each pair, :func:`support_excess` gives how far each normalised observation entry lies
 outside the per-entry [min, max] box of the run's expert subset; a pair passes
@@ -15,15 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from edail_common.methods import METHODS  # noqa: E402
-from edail_common.restore import draw_logits, restore_run  # noqa: E402
+from edail_common.methods import METHODS
+from edail_common.restore import draw_logits, restore_run
 
 FETCHPUSH_ENTRIES = ("grip_x", "grip_y", "grip_z", "block_x", "block_y", "block_z", "rel_x", "rel_y", "rel_z",
                      "finger_r", "finger_l", "block_tilt_x", "block_tilt_y", "goal_x", "goal_y", "goal_z")
@@ -47,7 +44,7 @@ def probe(ckpt: str | Path | dict, envs: int, margins: list[float], seed: int = 
     run = restore_run(ckpt)
     cfg = run.cfg
     if METHODS[cfg.method].discriminator != "diffusion":
-        raise ValueError(f"probe_support: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
+        raise ValueError(f"probes.support: needs a diffusion-classifier run (drail/edail), got {cfg.method!r}")
     torch.manual_seed(seed)
     expert = run.normalise(run.expert()["observation"])
     obs, act = run.agent_pairs(envs, 60, seed + 321)
@@ -82,6 +79,3 @@ def main(argv: list[str] | None = None) -> dict:
     print(json.dumps(result))
     return result
 
-
-if __name__ == "__main__":
-    main()

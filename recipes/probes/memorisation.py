@@ -1,6 +1,6 @@
 """Does a run's discriminator score the expert pairs it trained on above expert pairs it never saw?
 
-    python recipes/probe_memorisation.py runs/<run>/ckpt_at_1003520.pt runs/<run>/ckpt_at_1503232.pt
+    python recipes/probe.py memorisation runs/<run>/ckpt_at_1003520.pt runs/<run>/ckpt_at_1503232.pt
 
 A run trains D on a subset of the demonstrations (``--demo-fraction``; 203 of FetchPush's 20,311 pairs at 1 %).
 The rest of the file comes from the same expert, so a D that learnt *expert behaviour* scores both alike, and a
@@ -18,19 +18,16 @@ D is ``sigmoid(logit)`` of single (t, eps) draws averaged over ``--draws`` draws
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.config import Config
+from edail_common.methods import METHODS
+from edail_common.restore import restore_run
 
-from edail_common.config import Config  # noqa: E402
-from edail_common.methods import METHODS  # noqa: E402
-from edail_common.restore import restore_run  # noqa: E402
-
-from edail_trl.data import load_demos, subset_demos  # noqa: E402
+from edail_trl.data import load_demos, subset_demos
 
 TAU_FLOOR = 0.9
 
@@ -95,6 +92,3 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
               f"{r['train_above_tau']:.3f} | {r['heldout_above_tau']:.3f} |")
     return results
 
-
-if __name__ == "__main__":
-    main()

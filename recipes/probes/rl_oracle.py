@@ -1,6 +1,6 @@
 """What the recipe's PPO learns on a task when the reward is the task's own: the RL side of an IL result.
 
-    python recipes/probe_rl_oracle.py --task fetchpush --reward success --total-frames 1e6 \
+    python recipes/probe.py rl_oracle --task fetchpush --reward success --total-frames 1e6 \
         --output-dir runs/oracle --run-name ppo_success_fetchpush_s0
 
 An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
@@ -21,22 +21,19 @@ import argparse
 import dataclasses
 import importlib
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from edail_common.config import Config, parse_args  # noqa: E402
-from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,  # noqa: E402
+from edail_common.config import Config, parse_args
+from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,
                                 reseed_collector)
-from edail_common.loop import episode_stats, evaluate_now  # noqa: E402
-from edail_common.run_io import MetricsRecord, log_metrics  # noqa: E402
+from edail_common.loop import episode_stats, evaluate_now
+from edail_common.run_io import MetricsRecord, log_metrics
 
-from edail_trl.policies import make_actor_critic  # noqa: E402
-from edail_trl.rewards import DiscountedReturnNormalizer  # noqa: E402
+from edail_trl.policies import make_actor_critic
+from edail_trl.rewards import DiscountedReturnNormalizer
 
 REWARDS = ("success", "dense")
 

@@ -1,6 +1,6 @@
 """How a FetchPush policy's episodes end: success, or which kind of failure.
 
-    python recipes/probe_push_failures.py runs/<fetchpush run>/final.pt --episodes 200 [--deterministic]
+    python recipes/probe.py push_failures runs/<fetchpush run>/final.pt --episodes 200 [--deterministic]
 
 The checkpoint's policy runs the first episode of ``--episodes`` evaluation envs, exactly as
 ``recipes/evaluate.py`` does (frozen normaliser, env seeds 20000 + k, stochastic actions unless
@@ -25,18 +25,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 from torchrl.envs import RenameTransform
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.evaluation import first_episodes
+from edail_common.restore import frozen_policy_env, restore_run
 
-from edail_common.evaluation import first_episodes  # noqa: E402
-from edail_common.restore import frozen_policy_env, restore_run  # noqa: E402
-
-from edail_trl.envs.fetch_push import TABLE_TOP_Z  # noqa: E402
+from edail_trl.envs.fetch_push import TABLE_TOP_Z
 
 GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  # the 16-d DRAIL observation
 CLASSES = ("success", "fell", "untouched", "away", "short")
@@ -93,7 +90,7 @@ def rollout_raw(ckpt: str | Path | dict, episodes: int, seed: int = 20_000,
     evaluation envs."""
     run = restore_run(ckpt)
     if run.cfg.task != "fetchpush":
-        raise ValueError("probe_push_failures reads the 16-d fetchpush observation; this run's task is "
+        raise ValueError("probes.push_failures reads the 16-d fetchpush observation; this run's task is "
                          f"{run.cfg.task!r}")
     env, actor = frozen_policy_env(run.ckpt, episodes, seed)
     try:
@@ -143,6 +140,3 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(json.dumps({k: round(v, 4) for k, v in result.items()}))
     return result
 
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """How much of a diffusion discriminator's per-pair logit is (t, eps) draw noise, on a run's own data.
 
-    python recipes/probe_reward_noise.py runs/s6/edail_fetchpush_0.01_s0_bootsucc_5e6/checkpoint.pt
+    python recipes/probe.py reward_noise runs/s6/edail_fetchpush_0.01_s0_bootsucc_5e6/checkpoint.pt
 
 For a DRAIL/EDAIL checkpoint it scores three sets of pairs ``--draws`` times each (one (t, eps) draw per call,
 as the rollout reward does with ``reward_draws=1``):
@@ -18,15 +18,12 @@ against agent pairs for several K: what ``--reward-draws K`` buys.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from edail_common.methods import METHODS  # noqa: E402
-from edail_common.restore import draw_logits, restore_run  # noqa: E402
+from edail_common.methods import METHODS
+from edail_common.restore import draw_logits, restore_run
 
 
 def auc(pos: torch.Tensor, neg: torch.Tensor) -> float:
@@ -48,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
 
     run = restore_run(args.checkpoint)
     if METHODS[run.cfg.method].discriminator != "diffusion":
-        raise SystemExit(f"probe_reward_noise: needs a diffusion-classifier run (drail/edail), "
+        raise SystemExit(f"probes.reward_noise: needs a diffusion-classifier run (drail/edail), "
                          f"got {run.cfg.method!r}")
     expert = run.expert()
     sets = {"expert": (run.normalise(expert["observation"]), expert["action"]),
@@ -78,6 +75,3 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  mean of all {args.draws} draws: AUC expert vs agent "
           f"{auc(logits['expert'].mean(0), reference):.3f}")
 
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """What is in a FetchPush run's exploratory buffer, and how a discriminator scores it.
 
-    python recipes/probe_exploratory.py runs/grid/edail_fetchpush_0.01_s1/final.pt \
+    python recipes/probe.py exploratory runs/grid/edail_fetchpush_0.01_s1/final.pt \
         --score-with runs/grid/drail_fetchpush_0.01_s1/final.pt
 
 For the checkpoint of an EDAIL FetchPush run it prints:
@@ -20,16 +20,13 @@ which is exact for the recipes' count-based normaliser and an approximation for 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.restore import draw_logits, restore_run
 
-from edail_common.restore import draw_logits, restore_run  # noqa: E402
-
-from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z  # noqa: E402
+from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
 
 BLOCK_Z, TABLE_Z = BLOCK_Z_INDEX, TABLE_TOP_Z  # the block's height entry; below the table top it fell off
 
@@ -54,7 +51,7 @@ def main(argv: list[str] | None = None) -> None:
 
     run = restore_run(args.checkpoint)
     if run.cfg.task != "fetchpush":
-        raise SystemExit(f"probe_exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
+        raise SystemExit(f"probes.exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
                          f"got task {run.cfg.task!r}")
     loc = run.vecnorm.loc["observation"].float()
     obs, act = run.buffer_pairs(slot_order=True)  # the order the draws met the pairs in the recorded numbers
@@ -87,6 +84,3 @@ def main(argv: list[str] | None = None) -> None:
             absmax = ((o - mu) / sd).abs().amax(-1).mean().item() if len(o) else float("nan")  # before the clip
             cells.append(f"{name}: D {mean_d(disc, other.normalise(o), a, args.draws):.3f}, max|z| {absmax:.1f}")
         print(f"  D of {path} ({other.cfg.method}): " + "; ".join(cells))
-
-if __name__ == "__main__":
-    main()

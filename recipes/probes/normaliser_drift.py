@@ -1,7 +1,7 @@
 """How far a run's observation statistics move between two of its checkpoints, and what that does to the policy
 and the discriminator on the same raw states.
 
-    python recipes/probe_normaliser_drift.py runs/<run>/checkpoint_1500000.pt runs/<run>/checkpoint_1750000.pt
+    python recipes/probe.py normaliser_drift runs/<run>/checkpoint_1500000.pt runs/<run>/checkpoint_1750000.pt
 
 Both checkpoints must come from one run (same task and sizes). On the raw observations of the run's expert
 subset, it prints:
@@ -20,18 +20,15 @@ few iterations.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.methods import METHODS
+from edail_common.restore import restore_run
 
-from edail_common.methods import METHODS  # noqa: E402
-from edail_common.restore import restore_run  # noqa: E402
-
-from edail_trl.policies import make_actor_critic  # noqa: E402
+from edail_trl.policies import make_actor_critic
 
 
 @torch.no_grad()
@@ -85,6 +82,3 @@ def main(argv: list[str] | None = None) -> dict[str, torch.Tensor | float]:
     print(f"  discriminator: mean |change of the logit| on the expert pairs {result['logit_shift']:.3f}")
     return result
 
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """How sharply a run's discriminator rewards a change of the agent's action, against its draw noise.
 
-    python recipes/probe_action_sensitivity.py runs/<run>/final.pt --dim 0 --shifts -0.2 -0.1 0.1 0.2 [--push-phase]
+    python recipes/probe.py action_sensitivity runs/<run>/final.pt --dim 0 --shifts -0.2 -0.1 0.1 0.2 [--push-phase]
 
 The checkpoint's policy plays ``--envs`` × ``--steps`` steps (frozen normaliser, as ``recipes/evaluate.py``).
 On those states, the agent's actions are shifted by each ``--shifts`` value along action entry ``--dim`` and
@@ -16,15 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from edail_common.methods import METHODS  # noqa: E402
-from edail_common.restore import draw_logits, restore_run  # noqa: E402
+from edail_common.methods import METHODS
+from edail_common.restore import draw_logits, restore_run
 
 
 def push_phase(raw: torch.Tensor) -> torch.Tensor:
@@ -64,13 +61,13 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     run = restore_run(args.checkpoint)
     if METHODS[run.cfg.method].discriminator != "diffusion":
-        raise SystemExit("probe_action_sensitivity: needs a diffusion-classifier run (drail/edail), "
+        raise SystemExit("probes.action_sensitivity: needs a diffusion-classifier run (drail/edail), "
                          f"got {run.cfg.method!r}")
     if args.push_phase and run.cfg.task != "fetchpush":
-        raise SystemExit(f"probe_action_sensitivity: --push-phase reads FetchPush states, got task {run.cfg.task!r}")
+        raise SystemExit(f"probes.action_sensitivity: --push-phase reads FetchPush states, got task {run.cfg.task!r}")
     obs, act = run.agent_pairs(args.envs, args.steps, args.seed + 123)
     if not 0 <= args.dim < act.shape[-1]:
-        raise SystemExit(f"probe_action_sensitivity: --dim must be in [0, {act.shape[-1]}), got {args.dim}")
+        raise SystemExit(f"probes.action_sensitivity: --dim must be in [0, {act.shape[-1]}), got {args.dim}")
     if args.push_phase:
         keep = push_phase(run.denormalise(obs))
         obs, act = obs[keep], act[keep]
@@ -81,6 +78,3 @@ def main(argv: list[str] | None = None) -> dict:
     print(json.dumps(result))
     return result
 
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """What the critic thinks a success is worth: the value of the states episodes end in at a success.
 
-    python recipes/probe_success_values.py runs/<run>/checkpoint.pt --episodes 200
+    python recipes/probe.py success_values runs/<run>/checkpoint.pt --episodes 200
 
 Whether a success should bootstrap hangs on the sign of V(s') there (docs/concepts.md, deviation 17): with
 ``--bootstrap-success positive`` GAE bootstraps exactly the successes whose value is positive. This probe runs
@@ -14,17 +14,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edail_common.evaluation import first_episodes
+from edail_common.restore import frozen_policy_env, restore_run
 
-from edail_common.evaluation import first_episodes  # noqa: E402
-from edail_common.restore import frozen_policy_env, restore_run  # noqa: E402
-
-from edail_trl.policies import make_actor_critic  # noqa: E402
+from edail_trl.policies import make_actor_critic
 
 
 def success_values(path: str | Path, episodes: int = 200, *, seed: int = 20_000) -> dict[str, float]:
@@ -75,6 +72,3 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(json.dumps({k: round(v, 4) for k, v in result.items()}))
     return result
 
-
-if __name__ == "__main__":
-    main()
