@@ -381,7 +381,8 @@ def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
 
 
 SCRIPTS = sorted(str(p.relative_to(ROOT / "recipes")) for p in [*(ROOT / "recipes").glob("*.py"),
-                                                                  *(ROOT / "recipes" / "expert_search").glob("*.py")])
+                                                                  *(ROOT / "recipes" / "expert_search").glob("*.py")]
+                 if 'if __name__ == "__main__":' in p.read_text())  # not the modules the scripts import
 PROBES = sorted(p.stem for p in (ROOT / "recipes" / "probes").glob("*.py") if p.stem != "__init__")
 
 
@@ -391,6 +392,7 @@ def test_every_script_prints_its_help(script: str, monkeypatch: pytest.MonkeyPat
     """``--help`` renders for every script: argparse %-formats help text, so a raw "1 % Push" crashed it."""
     import runpy
     monkeypatch.setattr(sys, "argv", [script, "--help"])
+    monkeypatch.syspath_prepend(str((ROOT / "recipes" / script).parent))  # as Python does for a script
     with pytest.raises(SystemExit) as exit_info:
         runpy.run_path(str(ROOT / "recipes" / script), run_name="__main__")
     assert exit_info.value.code == 0

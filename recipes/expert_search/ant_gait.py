@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from cem import cem_generation
 
 from edail_trl.experts.ant_gait import (ACT_DIM, GAIT_PATH, GOAL_DISTANCE, MAX_STEPS, N_PARAMS, AntSim, evaluate_gait,
                                        gait_actions, load_bases)
@@ -45,8 +46,7 @@ def optimise(
 
     Returns (theta, measured heading in rad, history). Each iteration draws ``population`` gaits from a
     diagonal Gaussian (the mean itself is always one of them), scores them (:func:`score_gait`) and refits the
-    mean / std to the ``elites`` best (``std = max((1 - std_keep) * elite std + std_keep * std, std_floor)``).
-    The result is the best gait scored.
+    mean / std to the ``elites`` best (:func:`cem.cem_generation`). The result is the best gait scored.
 
     Args:
         init: starting mean (25 values); default: offsets 0, cosine amplitudes 0.5, sine 0, f = 0.1 per step.
@@ -66,16 +66,11 @@ def optimise(
     best, best_fit, best_head = mean.copy(), -np.inf, phi
     t0 = time.time()
     for it in range(iterations):
-        pop = mean + std * rng.standard_normal((population, N_PARAMS))
-        pop[0] = mean
-        pop[:, 3 * ACT_DIM] = np.clip(pop[:, 3 * ACT_DIM], 0.02, 0.45)
-        scores = np.array([score_gait(sim, th, goal) for th in pop])
-        order = np.argsort(-scores[:, 0])
+        gen = cem_generation(mean, std, lambda th: score_gait(sim, th, goal), rng, population=population,
+                             elites=elites, frequency_index=3 * ACT_DIM, std_keep=std_keep, std_floor=std_floor)
+        pop, scores, order, mean, std = gen.population, gen.scores, gen.order, gen.mean, gen.std
         if scores[order[0], 0] > best_fit:
             best, best_fit, best_head = pop[order[0]].copy(), float(scores[order[0], 0]), float(scores[order[0], 2])
-        elite = pop[order[:elites]]
-        mean = elite.mean(axis=0)
-        std = np.maximum((1.0 - std_keep) * elite.std(axis=0) + std_keep * std, std_floor)
         row = {
             "iter": it,
             "mean_dist": round(float(scores[0, 1]), 3),

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from cem import cem_generation
 
 from edail_trl.experts.hand_gait import (ACT_DIM, GAIT_PATH, MAX_STEPS, N_BASE, N_PARAMS, TARGET_HI, TARGET_LO, THRESHOLD,
                                         block_angle, evaluate_gait, gait_actions, gait_params, load_bases, load_gait)
@@ -85,7 +86,7 @@ def optimise(
 
     Each iteration draws ``population`` gaits from a diagonal Gaussian (the mean itself is always one of
     them), scores them (:func:`score_gait`) on the same ``seeds_per_iter`` fresh reset seeds, and refits the
-    mean / std to the ``elites`` best (``std = max((1 - std_keep) * elite std + std_keep * std, std_floor)``).
+    mean / std to the ``elites`` best (:func:`cem.cem_generation`).
     The result is the mean that scored best on its own iteration's seeds.
 
     Args:
@@ -124,16 +125,13 @@ def optimise(
             if len(seeds) == seeds_per_iter:
                 break
             seeds += list(rng.integers(2**31 - 1, size=seeds_per_iter - len(seeds)))
-        pop = mean + std * rng.standard_normal((population, n))
-        pop[0] = mean
-        pop[:, 3 * ACT_DIM] = np.clip(pop[:, 3 * ACT_DIM], 0.02, 0.45)
-        scores = np.array([score_gait(env, th, seeds, relative=relative) for th in pop])
-        order = np.argsort(-scores[:, 0])
-        elite = pop[order[:elites]]
+        gen = cem_generation(mean, std, lambda th: score_gait(env, th, seeds, relative=relative), rng,
+                             population=population, elites=elites, frequency_index=3 * ACT_DIM, std_keep=std_keep,
+                             std_floor=std_floor)
+        scores, order = gen.scores, gen.order
         if scores[0, 0] >= best_fit:
             best, best_fit = mean.copy(), scores[0, 0]
-        mean = elite.mean(axis=0)
-        std = np.maximum((1.0 - std_keep) * elite.std(axis=0) + std_keep * std, std_floor)
+        mean, std = gen.mean, gen.std
         row = {
             "iter": it,
             "mean_fit": round(float(scores[0, 0]), 4),
