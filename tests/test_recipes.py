@@ -170,27 +170,21 @@ def test_obs_norm_options_reach_env_and_expert_batches() -> None:
 
 
 def test_exploratory_extent_hand_computed() -> None:
-    """Mean largest |normalised feature| of the selected exploratory pairs vs the expert set (stats mean 1,
-    std 1): selected pair [5, -3] -> 5; expert [1.5, 3] and [1, 1] -> [0.5, 2] and [0, 0] -> (2 + 0) / 2 = 1;
-    no selected pair -> NaN; with clip 1 the expert's 2 becomes 1, so (1 + 0) / 2."""
+    """Mean largest |normalised feature| of the selected exploratory pairs vs the (normalised) expert set:
+    selected pair [5, -3] -> 5; expert [0.5, 2] and [0, 0] -> (2 + 0) / 2 = 1; no selected pair -> NaN."""
     import math
 
     import torch
     from edail_common.loop import exploratory_extent
     from tensordict import TensorDict
-    from torchrl.envs import VecNormV2
 
-    vn = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-    vn._step(TensorDict(), TensorDict(observation=torch.tensor([[0.0, 0.0], [2.0, 2.0]]), batch_size=[2]))
     batch = TensorDict(observation=torch.tensor([[[5.0, -3.0], [-9.0, 0.0]]]),
                        exploratory=torch.tensor([[[True], [False]]]), batch_size=[1, 2])
-    expert = TensorDict(observation=torch.tensor([[1.5, 3.0], [1.0, 1.0]]), batch_size=[2])
-    out = exploratory_extent(batch, expert, vn)
-    assert out["disc/exploratory_obs_absmax"] == pytest.approx(5.0)
-    assert out["disc/expert_obs_absmax"] == pytest.approx(1.0, abs=1e-3)
-    assert exploratory_extent(batch, expert, vn, clip=1.0)["disc/expert_obs_absmax"] == pytest.approx(0.5, abs=1e-3)
+    expert = TensorDict(observation=torch.tensor([[0.5, 2.0], [0.0, 0.0]]), batch_size=[2])
+    out = exploratory_extent(batch, expert)
+    assert out == {"disc/exploratory_obs_absmax": 5.0, "disc/expert_obs_absmax": 1.0}
     batch["exploratory"] = torch.zeros_like(batch["exploratory"])
-    assert math.isnan(exploratory_extent(batch, expert, vn)["disc/exploratory_obs_absmax"])
+    assert math.isnan(exploratory_extent(batch, expert)["disc/exploratory_obs_absmax"])
 
 
 def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:

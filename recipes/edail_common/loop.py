@@ -49,13 +49,12 @@ def episode_stats(batch: TensorDictBase) -> dict[str, float]:
             "train/episodes": float(done.sum().item())}
 
 
-def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: VecNormV2,
-                       clip: float | None = None) -> dict[str, float]:
+def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase) -> dict[str, float]:
     """How far this batch's exploratory pairs lie from the expert data, in normalised units.
 
     ``disc/exploratory_obs_absmax``: the mean, over the pairs the split selected in this batch, of the
     pair's largest ``|normalised feature|`` (NaN when none was selected); ``disc/expert_obs_absmax``: the same
-    for the expert set, normalised with the same statistics. A gap of an order of magnitude means D admits
+    for the expert set, which comes normalised with the same statistics (the iteration's expert batch). A gap of an order of magnitude means D admits
     pairs far outside the data it was trained on, where its score is an extrapolation: on FetchPush 1 % that
     was the block knocked off the table (docs/experiments/exploratory-buffer-fallen-blocks.md).
 
@@ -65,15 +64,14 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, vecnorm: V
         >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[0.0], [2.0]]), batch_size=[2]))
         >>> batch = TensorDict(observation=torch.tensor([[5.0], [-1.0]]), exploratory=torch.tensor([[True], [False]]),
         ...                    batch_size=[2])
-        >>> expert = TensorDict(observation=torch.tensor([[1.5], [3.0]]), batch_size=[2])
-        >>> {k: round(v, 2) for k, v in exploratory_extent(batch, expert, vn).items()}
+        >>> expert = normalize_observation(TensorDict(observation=torch.tensor([[1.5], [3.0]]), batch_size=[2]), vn)
+        >>> {k: round(v, 2) for k, v in exploratory_extent(batch, expert).items()}
         {'disc/exploratory_obs_absmax': 5.0, 'disc/expert_obs_absmax': 1.25}
     """
     selected = batch["exploratory"].reshape(-1)
     absmax = lambda obs: obs.reshape(-1, obs.shape[-1]).abs().amax(-1)  # noqa: E731
-    expert_obs = normalize_observation(expert.select(OBS), vecnorm, clip=clip)[OBS]
     return {"disc/exploratory_obs_absmax": absmax(batch[OBS])[selected].mean().item(),
-            "disc/expert_obs_absmax": absmax(expert_obs).mean().item()}
+            "disc/expert_obs_absmax": absmax(expert[OBS]).mean().item()}
 
 
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
@@ -108,6 +106,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
             if comps.admissible is not None:  # the task's rule reads raw observations
                 batch.set(ADMISSIBLE, comps.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
             comps.split(batch)
+            metrics.update(exploratory_extent(batch, expert))
         if comps.scorer is not comps.disc:
             comps.scorer(batch)
         comps.reward(batch)
@@ -229,8 +228,6 @@ def train(cfg: Config) -> dict[str, float]:
             # 6. log / eval / checkpoint
             d = torch.sigmoid(batch["disc_logit"])
             metrics.update(episode_stats(batch))
-            if cfg.exploratory:
-                metrics.update(exploratory_extent(batch, expert, vecnorm, cfg.obs_clip or None))
             metrics.update({"disc/buffer_size": float(len(split)),
                             "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
                             if cfg.exploratory else 0.0,
