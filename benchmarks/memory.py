@@ -11,7 +11,6 @@ the growth per 100k frames after warm-up, and the exploratory buffer's size (bou
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import resource
@@ -106,8 +105,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
     base = apply_preset(recipe_config(args.task), args.preset)
     with tempfile.TemporaryDirectory(prefix="edail_memory_") as out:
-        fpb = base.frames_per_batch
-        cfg = dataclasses.replace(base, task=args.task, total_frames=args.frames, collector=args.collector,
+        fpb = base.env.frames_per_batch
+        cfg = base.replace(task=args.task, total_frames=args.frames, collector=args.collector,
                                   logger="none", progress=False, output_dir=out, run_name="memory",
                                   eval_interval=max(fpb, args.frames // 4 // fpb * fpb),
                                   checkpoint_interval=max(fpb, args.frames // 2 // fpb * fpb))
@@ -125,7 +124,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     buffer = [r["disc/buffer_size"] for r in rows if "disc/buffer_size" in r]
     result = dict(task=args.task, collector=args.collector, frames=args.frames, frames_per_batch=fpb,
                   iterations=len(buffer), wall_s=wall, loadavg=list(os.getloadavg()),
-                  explore_capacity=cfg.explore_capacity, buffer_size_max=max(buffer, default=0.0),
+                  explore_capacity=cfg.edail.capacity, buffer_size_max=max(buffer, default=0.0),
                   buffer_size_end=buffer[-1] if buffer else 0.0,
                   **summarise(sampler.samples, args.frames, args.warmup), samples=sampler.samples)
     print(json.dumps({k: v for k, v in result.items() if k != "samples"}, indent=1))

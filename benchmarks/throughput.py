@@ -26,7 +26,6 @@ docs/benchmarks.md: the machine this ran on was shared with training runs, so wa
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import importlib
 import json
@@ -58,11 +57,11 @@ _CLK = os.sysconf("SC_CLK_TCK")
 # ----------------------------------------------------------------------------------------------- helpers
 @functools.lru_cache(maxsize=4)
 def recipe_config(task: str) -> Config:
-    """The task's recipe config (``recipes/edail_<task>.py``), else ``Config(task=task)``."""
+    """The task's recipe config (``recipes/edail_<task>.py``), else ``Config.from_flat(task=task)``."""
     try:
         return importlib.import_module(f"edail_{task.replace('-', '_')}").CONFIG
     except ModuleNotFoundError:
-        return Config(task=task)
+        return Config.from_flat(task=task)
 
 
 def proc_cpu_seconds(pid: int) -> float:
@@ -113,7 +112,7 @@ def projected_seconds(collector: str, main_cpu: float, worker_cpu: list[float], 
 # ----------------------------------------------------------------------------------------------- (a) raw
 def bench_raw(cfg: Config, frames: int) -> dict[str, Any]:
     """Random actions in one gymnasium env of the task (the MuJoCo + task-wrapper cost, nothing else)."""
-    env = make_gym_env(cfg.task, init_noise=cfg.init_noise)
+    env = make_gym_env(cfg.task, init_noise=cfg.env.init_noise)
     env.action_space.seed(cfg.seed)
     env.reset(seed=cfg.seed)
     for _ in range(200):  # warm-up
@@ -172,9 +171,9 @@ def legacy_ppo_update(ppo: Any, batch: Any) -> dict[str, float]:
 def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
     """One block of (b) ``collect``, (c) ``ppo``, (d) ``edail`` or their ``*-before`` variants."""
     torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
-                               obs_clip=cfg.obs_clip)  # as train() builds it
+    torch.set_num_threads(cfg.run.threads)
+    train_env = make_train_env(cfg.task, cfg.env.num_envs, cfg.seed, cfg.env.init_noise,  # as train() builds it
+                               obs_norm_decay=cfg.env.obs_norm_decay, obs_clip=cfg.env.obs_clip)
     vecnorm = env_vecnorm(train_env)
     obs_dim, act_dim = train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1]
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
@@ -203,7 +202,7 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
         it = iter(collector)
         # warm-up: one iteration, or one per async worker (they all start at once, so their first batches arrive
         # together; afterwards the queue is in its steady state)
-        for _ in range(cfg.collector_workers if cfg.collector == "async" else 1):
+        for _ in range(cfg.env.collector_workers if cfg.env.collector == "async" else 1):
             step(next(it))
         clock = CpuClock(worker_pids(collector))
         done = 0
@@ -215,7 +214,7 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
     finally:
         close_collector(collector)
     return dict(frames=done, wall_s=wall, main_cpu_s=main, worker_cpu_s=workers,
-                projected_s=projected_seconds(cfg.collector, main, workers))
+                projected_s=projected_seconds(cfg.env.collector, main, workers))
 
 
 # ----------------------------------------------------------------------------------------------- driver
@@ -265,21 +264,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     base = apply_preset(recipe_config(args.task), args.preset)
     over = {k: v for k, v in dict(num_envs=args.num_envs, frames_per_batch=args.frames_per_batch,
                                   collector_workers=args.workers).items() if v is not None}
-    base = apply_method(dataclasses.replace(base, task=args.task, logger="none", progress=False, **over))
+    base = apply_method(base.replace(task=args.task, logger="none", progress=False, **over))
     blocks: list[tuple[str, str]] = [] if args.skip_raw else [("raw", "-")]
     for m in modes:
         blocks += [("collect", m), ("ppo", m), ("edail", m)]
         if args.before and m == "sync":
             blocks += [("ppo-before", m), ("edail-before", m)]
     info = machine_info()
-    print(f"# {args.task}: {base.num_envs} envs, {base.frames_per_batch} frames/batch, {args.frames} timed frames "
-          f"per block, {args.repeats} repeat(s); {info['cpus']} CPUs, load average {info['loadavg']}", flush=True)
+    print(f"# {args.task}: {base.env.num_envs} envs, {base.env.frames_per_batch} frames/batch, {args.frames} timed "
+          f"frames per block, {args.repeats} repeat(s); {info['cpus']} CPUs, load average {info['loadavg']}",
+          flush=True)
     runs: dict[str, list[dict[str, Any]]] = {f"{k}[{m}]": [] for k, m in blocks}
     for rep in range(args.repeats):
         for kind, mode in blocks:
             name, _, workers = mode.partition(":")
-            cfg = dataclasses.replace(base, collector=name if mode != "-" else "sync",
-                                      collector_workers=int(workers) if workers else base.collector_workers)
+            cfg = base.replace(collector=name if mode != "-" else "sync",
+                                      collector_workers=int(workers) if workers else base.env.collector_workers)
             r = bench_raw(cfg, args.frames) if kind == "raw" else bench_loop(cfg, kind, args.frames)
             runs[f"{kind}[{mode}]"].append(r)
             print(f"  rep {rep} {kind:13s} {mode:9s} {r['frames'] / r['wall_s']:7.0f} frames/s  "
@@ -287,8 +287,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"2-core projection {r['frames'] / r['projected_s']:.0f})", flush=True)
     summary = {k: summarise(v) for k, v in runs.items()}
     info["loadavg_end"] = list(os.getloadavg())
-    out: dict[str, Any] = dict(task=args.task, num_envs=base.num_envs, frames_per_batch=base.frames_per_batch,
-                               collector_workers=base.collector_workers, frames=args.frames, repeats=args.repeats,
+    out: dict[str, Any] = dict(task=args.task, num_envs=base.env.num_envs, frames_per_batch=base.env.frames_per_batch,
+                               collector_workers=base.env.collector_workers, frames=args.frames, repeats=args.repeats,
                                machine=info, blocks=summary, runs=runs, modes={})
     raw = summary.get("raw[-]", {}).get("fps")
     print(f"\n{'block':24s} {'frames/s':>9s} {'2-core proj.':>12s} {'CPU ms/frame':>12s}")

@@ -5,13 +5,14 @@ reward normalised by the discounted-return std; PPO 256 wide, 10 epochs, entropy
 Noisy-initial-state ablation (paper, 10 % data): ``--demo-fraction 0.1 --init-noise 0.03`` (0.01 / 0.03 / 0.05).
 Needs ``src/edail_trl/assets/demos/antreach.npz`` (or ``--demos PATH``).
 """
-from edail_common import Config, main
+from edail_common import Config, DiscConfig, EDAILConfig, PPOConfig, main
 
 CONFIG = Config(
     task="antreach", total_frames=10_000_000, demo_fraction=0.01,
-    disc_hidden=1024, disc_depth=3, disc_lr=1e-3, bias=0.4, reward_norm=True,
-    ppo_hidden=256, ppo_epochs=10, entropy_coeff=1e-3,
-    bootstrap_truncation=True,  # the reference's TimeLimit is the outermost wrapper: TimeLimitMask bootstraps
+    disc=DiscConfig(hidden=1024, depth=3, lr=1e-3),
+    edail=EDAILConfig(bias=0.4, reward_norm=True),
+    # bootstrap_truncation: the reference's TimeLimit is the outermost wrapper, so TimeLimitMask bootstraps
+    ppo=PPOConfig(hidden=256, epochs=10, entropy_coeff=1e-3, bootstrap_truncation=True),
 )
 
 if __name__ == "__main__":

@@ -1,17 +1,18 @@
 """EDAIL on FetchPush (DRAIL protocol) from 1 % of the demonstrations: ``python recipes/edail_fetchpush.py``.
 
-Defaults are the paper's Table I values for Push and the reference's Push config (notes §7): discriminator
+Defaults are the paper's Table I values for Push and the reference's Push config (DRAIL's `push` config): discriminator
 1024 wide (Table I "5 layers" = 3 hidden layers computed), lr 1e-3, b = 0.4, batch 128, reward normalised by
 the discounted-return std; PPO 256 wide, lr 1e-4 decayed linearly, 4096 frames per batch, 10 epochs,
 32 minibatches, clip 0.2, entropy 1e-3, gamma 0.99, lambda 0.95; 5e6 frames.
 Any field can be overridden: ``--seed 1 --total-frames 2e6 --logger csv --preset smoke``.
 """
-from edail_common import Config, main
+from edail_common import Config, DiscConfig, EDAILConfig, PPOConfig, main
 
 CONFIG = Config(
     task="fetchpush", total_frames=5_000_000, demo_fraction=0.01,
-    disc_hidden=1024, disc_depth=3, disc_lr=1e-3, disc_batch_size=128, disc_epochs=1, bias=0.4, reward_norm=True,
-    ppo_hidden=256, ppo_lr=1e-4, ppo_epochs=10, ppo_minibatches=32, entropy_coeff=1e-3,
+    disc=DiscConfig(hidden=1024, depth=3, lr=1e-3, batch_size=128, epochs=1),
+    edail=EDAILConfig(bias=0.4, reward_norm=True),
+    ppo=PPOConfig(hidden=256, lr=1e-4, epochs=10, minibatches=32, entropy_coeff=1e-3),
 )
 
 if __name__ == "__main__":

@@ -5,12 +5,13 @@ layer computed), lr 1e-4, b = 0.4, no reward normalisation; PPO 64 wide, 5 epoch
 At 1 % the expert set (100 pairs) is smaller than the batch (128): batches are drawn with replacement.
 Needs ``src/edail_trl/assets/demos/handrotate.npz`` (or ``--demos PATH``).
 """
-from edail_common import Config, main
+from edail_common import Config, DiscConfig, EDAILConfig, PPOConfig, main
 
 CONFIG = Config(
     task="handrotate", total_frames=5_000_000, demo_fraction=0.01,
-    disc_hidden=128, disc_depth=1, disc_lr=1e-4, bias=0.4, reward_norm=False,
-    ppo_hidden=64, ppo_epochs=5, entropy_coeff=1e-4,
+    disc=DiscConfig(hidden=128, depth=1, lr=1e-4),
+    edail=EDAILConfig(bias=0.4, reward_norm=False),
+    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4),
 )
 
 if __name__ == "__main__":

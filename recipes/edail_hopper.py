@@ -3,13 +3,14 @@
 Table I / reference Hopper config: discriminator 1024 wide (3 hidden layers computed), lr 1e-4, b = 3,
 reward normalised by the discounted-return std; PPO 64 wide, 4 epochs, entropy 1e-3; 5e6 frames.
 """
-from edail_common import Config, main
+from edail_common import Config, DiscConfig, EDAILConfig, PPOConfig, main
 
 CONFIG = Config(
     task="hopper", total_frames=5_000_000, demo_fraction=0.01,
-    disc_hidden=1024, disc_depth=3, disc_lr=1e-4, bias=3.0, reward_norm=True,
-    ppo_hidden=64, ppo_epochs=4, entropy_coeff=1e-3,
-    bootstrap_truncation=True,  # the reference's TimeLimit is the outermost wrapper: TimeLimitMask bootstraps
+    disc=DiscConfig(hidden=1024, depth=3, lr=1e-4),
+    edail=EDAILConfig(bias=3.0, reward_norm=True),
+    # bootstrap_truncation: the reference's TimeLimit is the outermost wrapper, so TimeLimitMask bootstraps
+    ppo=PPOConfig(hidden=64, epochs=4, entropy_coeff=1e-3, bootstrap_truncation=True),
 )
 
 if __name__ == "__main__":

@@ -3,12 +3,13 @@
 Table I / reference Maze config: discriminator 128 wide (3 hidden layers computed), lr 1e-3, 5 discriminator
 epochs, b = 0.4, no reward normalisation; PPO 64 wide, 5 epochs, entropy 1e-4; 1e7 frames.
 """
-from edail_common import Config, main
+from edail_common import Config, DiscConfig, EDAILConfig, PPOConfig, main
 
 CONFIG = Config(
     task="maze2d", total_frames=10_000_000, demo_fraction=0.01,
-    disc_hidden=128, disc_depth=3, disc_lr=1e-3, disc_epochs=5, bias=0.4, reward_norm=False,
-    ppo_hidden=64, ppo_epochs=5, entropy_coeff=1e-4,
+    disc=DiscConfig(hidden=128, depth=3, lr=1e-3, epochs=5),
+    edail=EDAILConfig(bias=0.4, reward_norm=False),
+    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4),
 )
 
 if __name__ == "__main__":

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import subprocess
 import sys
@@ -94,7 +93,7 @@ def test_ppo_minibatch_loop_matches_the_replay_buffer_version(epochs: int, minib
 
 @pytest.mark.parametrize("collector", ["multisync", "async"])
 def test_multiprocess_collectors_train_and_resume(tmp_path: Path, collector: str) -> None:
-    cfg = dataclasses.replace(apply_preset(Config(task="fetchpush"), "smoke"), output_dir=str(tmp_path / "a"),
+    cfg = apply_preset(Config.from_flat(task="fetchpush"), "smoke").replace(output_dir=str(tmp_path / "a"),
                               logger="none", progress=False, collector=collector, num_envs=4,
                               collector_workers=2 if collector == "multisync" else 1, total_frames=1536,
                               checkpoint_interval=1024, keep_checkpoints=True)
@@ -105,7 +104,7 @@ def test_multiprocess_collectors_train_and_resume(tmp_path: Path, collector: str
     state = torch.load(ckpt, weights_only=False)
     assert int(state["vecnorm"]["_extra_state"]["count.-|-.observation"]) >= 1024  # the workers' updates
     resumed = parse_args(Config(), ["--resume", str(ckpt), "--output-dir", str(tmp_path / "b")])
-    assert resumed.collector == collector
+    assert resumed.env.collector == collector
     train(resumed)
     rows = [json.loads(line) for line in (tmp_path / "b" / cfg.name / "metrics.jsonl").read_text().splitlines()]
     assert [r["frames"] for r in rows if "time/fps" in r] == [1536]

@@ -6,7 +6,6 @@ recipes/probes/success_values.py (the critic's values where episodes succeed) an
 expert pairs a run trained on against held-out ones)."""
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from edail_trl.exploration import ExploratorySplit
 @pytest.fixture(scope="module")
 def final_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("run")
-    cfg = dataclasses.replace(apply_preset(Config(task="fetchpush"), "smoke"), output_dir=str(out), logger="none",
+    cfg = apply_preset(Config.from_flat(task="fetchpush"), "smoke").replace(output_dir=str(out), logger="none",
                               progress=False)
     train(cfg)
     return out / cfg.name / "final.pt"

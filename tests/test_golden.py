@@ -6,7 +6,6 @@ Regenerate the files (only when a change of behaviour is intended, and say so in
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shutil
@@ -27,11 +26,11 @@ def golden_config(loop: str, out: Path) -> Config:
     """FetchPush smoke runs of 4 iterations with tau_min = 0, so that every agent pair is exploratory and the
     exploratory positives are used from the second iteration on. ``loop``: ``"reference"`` (the defaults) or
     ``"tuned"`` (that preset's loop options on the smoke sizes)."""
-    cfg = apply_preset(Config(task="fetchpush"), "smoke")
+    cfg = apply_preset(Config.from_flat(task="fetchpush"), "smoke")
     if loop == "tuned":
         sizes = ("num_envs", "frames_per_batch")
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in PRESETS["tuned"].items() if k not in sizes})
-    return dataclasses.replace(cfg, total_frames=2048, checkpoint_interval=1024, tau_min=0.0, keep_checkpoints=True,
+        cfg = cfg.replace(**{k: v for k, v in PRESETS["tuned"].items() if k not in sizes})
+    return cfg.replace(total_frames=2048, checkpoint_interval=1024, tau_min=0.0, keep_checkpoints=True,
                                disc_hidden=16, ppo_hidden=16,  # a small checkpoint fixture
                                output_dir=str(out), run_name=loop, logger="none", progress=False)
 

@@ -35,7 +35,8 @@ torch.set_num_threads(1)
 
 def Cfg(method: str = "edail", **overrides) -> Config:  # noqa: N802  (reads like the class it stands for)
     """A small real :class:`Config` (negatives ``below_tau``, so that the methods which force ``all`` show)."""
-    return Config(method=method, **{"negatives": "below_tau", "disc_hidden": 32, "disc_depth": 2, **overrides})
+    return Config.from_flat(method=method, **{"negatives": "below_tau", "disc_hidden": 32, "disc_depth": 2,
+                                              **overrides})
 
 
 def test_method_table_forces_the_ablation_values():
@@ -50,12 +51,12 @@ def test_method_table_forces_the_ablation_values():
     assert set(METHODS) == {*expect, "bc"}
     for name, (explo, bias, neg, cls) in expect.items():
         cfg = apply_method(Cfg(name))
-        assert (cfg.exploratory, cfg.bias, cfg.negatives) == (explo, bias, neg), name
+        assert (cfg.edail.exploratory, cfg.edail.bias, cfg.edail.negatives) == (explo, bias, neg), name
         assert apply_method(cfg) == cfg  # idempotent (resume)
         assert type(build_discriminator(METHODS[name], cfg, 4, 2)) is cls
         assert METHODS[name].trainer == "adversarial" and METHODS[name].paper
     assert METHODS["bc"].trainer == "bc" and build_discriminator(METHODS["bc"], Cfg("bc"), 4, 2) is None
-    assert apply_method(Cfg(bias=3.0)).bias == 3.0  # edail keeps --bias (sweeps)
+    assert apply_method(Cfg(bias=3.0)).edail.bias == 3.0  # edail keeps --bias (sweeps)
     diffail = build_discriminator(METHODS["diffail"], Cfg(), 4, 2)
     assert diffail.alpha_bar.numel() == 10  # T = 10
     with pytest.raises(ValueError, match="unknown method 'sac'"):
@@ -68,9 +69,9 @@ def test_each_adversarial_method_composes_one_update_and_reward(name):
     torch.manual_seed(0)
     spec, cfg = METHODS[name], apply_method(Cfg(name))
     disc = build_discriminator(spec, cfg, 4, 2)
-    loss_fn = DiscriminatorLoss(disc, negatives=cfg.negatives)
+    loss_fn = DiscriminatorLoss(disc, negatives=cfg.edail.negatives)
     split = ExploratorySplit(tau_min=0.0, capacity=64)  # tau 0: every pair is exploratory
-    reward = AsymmetricReward(cfg.bias, reward_map=spec.reward_map)
+    reward = AsymmetricReward(cfg.edail.bias, reward_map=spec.reward_map)
     pairs = lambda n: TensorDict(observation=torch.randn(n, 4), action=torch.randn(n, 2), batch_size=[n])  # noqa: E731
     batch = pairs(16)
     batch["next"] = TensorDict(reward=torch.zeros(16, 1), done=torch.zeros(16, 1, dtype=torch.bool), batch_size=[16])
@@ -86,7 +87,7 @@ def test_each_adversarial_method_composes_one_update_and_reward(name):
     with torch.no_grad():
         r = reward(disc(batch))["next", "reward"]
     logit = batch["disc_logit"]
-    expected = torch.nn.functional.softplus(logit) if spec.reward_map == "gail" else logit + cfg.bias
+    expected = torch.nn.functional.softplus(logit) if spec.reward_map == "gail" else logit + cfg.edail.bias
     assert torch.allclose(r, expected, atol=1e-6)
 
 

@@ -2,7 +2,6 @@
 evaluation return far above a random policy's within 150k frames."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -31,7 +30,7 @@ def test_edail_hopper_return_rises_well_above_random(tmp_path: Path) -> None:
     import edail_hopper
     from edail_common import train
 
-    cfg = dataclasses.replace(edail_hopper.CONFIG, total_frames=150_000, eval_interval=0, eval_episodes=20,
+    cfg = edail_hopper.CONFIG.replace(total_frames=150_000, eval_interval=0, eval_episodes=20,
                               output_dir=str(tmp_path), logger="none", progress=False, disc_hidden=256)
     result = train(cfg)
     rows = [json.loads(l) for l in (tmp_path / cfg.name / "metrics.jsonl").read_text().splitlines()]

@@ -1,7 +1,6 @@
 """Standalone policy files: save / load round trip, the raw-observation contract, and evaluate.py on them."""
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest
@@ -58,7 +57,7 @@ def test_load_policy_refuses_a_training_checkpoint(tmp_path: Path) -> None:
 
 
 def test_run_policy_file_evaluates_exactly_as_its_checkpoint(tmp_path: Path) -> None:
-    cfg = dataclasses.replace(apply_preset(Config(task="fetchpush"), "smoke"), output_dir=str(tmp_path),
+    cfg = apply_preset(Config.from_flat(task="fetchpush"), "smoke").replace(output_dir=str(tmp_path),
                               logger="none", progress=False)
     train(cfg)
     run = tmp_path / cfg.name

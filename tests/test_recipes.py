@@ -1,7 +1,6 @@
 """Smoke runs of every recipe, the W&B-offline default, checkpoints, exact resume and CPU determinism."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -27,8 +26,8 @@ def strip_timing(records: list[dict]) -> list[dict]:
 
 
 def smoke(tmp_path: Path, **overrides) -> Config:
-    base = apply_preset(Config(task="fetchpush"), "smoke")
-    return dataclasses.replace(base, output_dir=str(tmp_path), logger="none", progress=False, **overrides)
+    base = apply_preset(Config.from_flat(task="fetchpush"), "smoke")
+    return base.replace(output_dir=str(tmp_path), logger="none", progress=False, **overrides)
 
 
 def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Path) -> None:
@@ -91,21 +90,21 @@ def test_same_seed_same_metrics(tmp_path: Path) -> None:
 
 def test_config_errors_name_the_field() -> None:
     with pytest.raises(ValueError, match="demo_fraction must be in \\(0, 1\\]"):
-        Config(demo_fraction=0.0)
+        Config.from_flat(demo_fraction=0.0)
     with pytest.raises(ValueError, match="bias must be finite"):
-        Config(bias=float("inf"))
+        Config.from_flat(bias=float("inf"))
     with pytest.raises(ValueError, match="tau_min must be in \\[0, 1\\]"):
-        Config(tau_min=1.5)
+        Config.from_flat(tau_min=1.5)
     with pytest.raises(ValueError, match="unknown preset 'fast'; valid presets: smoke"):
         parse_args(Config(), ["--preset", "fast"])
     with pytest.raises(ValueError, match="num_envs must be positive"):
-        Config(num_envs=0)
+        Config.from_flat(num_envs=0)
     with pytest.raises(ValueError, match="reward_draws must be positive, got 0"):
-        Config(reward_draws=0)
+        Config.from_flat(reward_draws=0)
     with pytest.raises(ValueError, match="obs_norm_decay must be in \\(0, 1\\]"):
-        Config(obs_norm_decay=0.0)
+        Config.from_flat(obs_norm_decay=0.0)
     with pytest.raises(ValueError, match="obs_clip must be finite and >= 0"):
-        Config(obs_clip=-1.0)
+        Config.from_flat(obs_clip=-1.0)
 
 
 def test_default_normaliser_is_the_references_vecnormalize() -> None:
@@ -115,7 +114,7 @@ def test_default_normaliser_is_the_references_vecnormalize() -> None:
     from torchrl.envs import ClipTransform
 
     cfg = Config()
-    assert (cfg.obs_norm_decay, cfg.obs_clip) == (1.0, 10.0)
+    assert (cfg.env.obs_norm_decay, cfg.env.obs_clip) == (1.0, 10.0)
     env = make_train_env("maze2d", num_envs=2, seed=0)
     try:
         assert env_vecnorm(env).decay == 1.0
@@ -133,11 +132,12 @@ def test_default_exploratory_capacity_is_the_references() -> None:
 
     from edail_trl.exploration import ExploratorySplit
 
-    assert Config().explore_capacity == 1024 == ExploratorySplit().capacity
+    assert Config().edail.capacity == 1024 == ExploratorySplit().capacity
     spec = Bounded(-1.0, 1.0, shape=(2,))
-    assert build_components(Config(task="maze2d"), obs_dim=6, act_dim=2, action_spec=spec).split.capacity == 1024
-    saved = dataclasses.asdict(Config(task="maze2d", explore_capacity=4096))
-    assert Config.from_saved(saved).explore_capacity == 4096
+    comps = build_components(Config.from_flat(task="maze2d"), obs_dim=6, act_dim=2, action_spec=spec)
+    assert comps.split.capacity == 1024
+    saved = Config.from_flat(task="maze2d", explore_capacity=4096).flat()
+    assert Config.from_saved(saved).edail.capacity == 4096
 
 
 def test_obs_norm_options_reach_env_and_expert_batches() -> None:
@@ -234,7 +234,7 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
     finally:
         env.close()
     assert batch["exploratory"].all()
-    assert torch.allclose(batch["next", "reward"], torch.full_like(batch["next", "reward"], -10.0 + cfg.bias))
+    assert torch.allclose(batch["next", "reward"], torch.full_like(batch["next", "reward"], -10.0 + cfg.edail.bias))
 
 
 def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> None:
@@ -261,7 +261,7 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
     assert batch["exploratory"][0, 0].item() and torch.equal(batch["exploratory"], inside)
     assert 0 < inside.sum() < inside.numel()  # the gate removed some pairs D would have admitted
     with pytest.raises(ValueError, match="explore_support_margin must be finite and >= 0"):
-        Config(explore_support_margin=-0.5)
+        Config.from_flat(explore_support_margin=-0.5)
 
 
 def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_path: Path) -> None:
@@ -296,14 +296,14 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
     assert torch.equal(batch["admissible"], ~fallen)
     with pytest.raises(ValueError, match="task 'maze2d' has no admissible-state rule; tasks with one: fetchpush"):
         from edail_common.build import build_components
-        build_components(dataclasses.replace(cfg, task="maze2d"), 6, 2, None)
+        build_components(cfg.replace(task="maze2d"), 6, 2, None)
 
 
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
                                     "edail-asym-only"])
 def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:
-    cfg = dataclasses.replace(apply_preset(Config(task="maze2d", method=method), "smoke"),
-                              output_dir=str(tmp_path), logger="none", progress=False)
+    cfg = apply_preset(Config.from_flat(task="maze2d", method=method), "smoke").replace(
+        output_dir=str(tmp_path), logger="none", progress=False)
     result = train(cfg)
     assert "eval/success_rate" in result
     run = tmp_path / cfg.name
@@ -344,8 +344,8 @@ def test_train_end_on_success_false_runs_training_episodes_to_the_time_limit() -
     from edail_trl.experts import as_policy, make_expert
 
     assert train_env_options(Config()) == {}
-    assert train_env_options(Config(task="hopper", train_end_on_success=False)) == {}
-    options = train_env_options(Config(train_end_on_success=False))
+    assert train_env_options(Config.from_flat(task="hopper", train_end_on_success=False)) == {}
+    options = train_env_options(Config.from_flat(train_end_on_success=False))
     assert options == {"end_on_success": False}
     env = make_env("fetchpush", num_envs=1, seed=0, **options)
     try:
@@ -363,15 +363,15 @@ def test_saved_config_keeps_the_normaliser_it_ran_with(tmp_path: Path) -> None:
     it (and evaluating it) must not switch it to the new count-based default."""
     import torch
 
-    old = dataclasses.asdict(Config())
+    old = Config().flat()
     del old["obs_norm_decay"], old["obs_clip"]
-    assert (Config.from_saved(old).obs_norm_decay, Config.from_saved(old).obs_clip) == (0.9999, 0.0)
+    assert (Config.from_saved(old).env.obs_norm_decay, Config.from_saved(old).env.obs_clip) == (0.9999, 0.0)
     new = {**old, "obs_norm_decay": 1.0, "obs_clip": 10.0}
-    assert (Config.from_saved(new).obs_norm_decay, Config.from_saved(new).obs_clip) == (1.0, 10.0)
+    assert (Config.from_saved(new).env.obs_norm_decay, Config.from_saved(new).env.obs_clip) == (1.0, 10.0)
     path = tmp_path / "checkpoint.pt"
     torch.save({"config": old}, path)
     cfg = parse_args(Config(), ["--resume", str(path), "--seed", "7"])
-    assert (cfg.obs_norm_decay, cfg.obs_clip, cfg.seed) == (0.9999, 0.0, 7)
+    assert (cfg.env.obs_norm_decay, cfg.env.obs_clip, cfg.seed) == (0.9999, 0.0, 7)
 
 
 SCRIPTS = sorted(str(p.relative_to(ROOT / "recipes")) for p in [*(ROOT / "recipes").glob("*.py"),
@@ -430,11 +430,11 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
                                                                    real(self, batch))[1])
     train(smoke(tmp_path, bootstrap_success=True, bootstrap_success_until=1024))
     assert seen == [True, False]
-    assert [bootstraps_success(Config(bootstrap_success=b, bootstrap_success_until=u), f)
+    assert [bootstraps_success(Config.from_flat(bootstrap_success=b, bootstrap_success_until=u), f)
             for b, u, f in [(True, 0, 10**9), (False, 0, 1), (True, 100, 99), (True, 100, 100)]] == [
         True, False, True, False]
     with pytest.raises(ValueError, match="bootstrap_success_until must be >= 0 frames, got -1"):
-        Config(bootstrap_success_until=-1)
+        Config.from_flat(bootstrap_success_until=-1)
 
 
 def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
@@ -443,12 +443,12 @@ def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
     successes it bootstrapped); ``true``/``false`` still parse as booleans; other words are refused."""
     from edail_trl.ppo import PPOUpdater
 
-    assert [parse_args(Config(), ["--bootstrap-success", w]).bootstrap_success
+    assert [parse_args(Config(), ["--bootstrap-success", w]).research.bootstrap_success
             for w in ("positive", "true", "false", "Positive")] == ["positive", True, False, "positive"]
     with pytest.raises(SystemExit):
         parse_args(Config(), ["--bootstrap-success", "always"])
     with pytest.raises(ValueError, match="bootstrap_success must be false, true or positive, got 'always'"):
-        Config(bootstrap_success="always")
+        Config.from_flat(bootstrap_success="always")
     seen = []
     real = PPOUpdater.update
     monkeypatch.setattr(PPOUpdater, "update", lambda self, batch: (seen.append(self.bootstrap_success),
@@ -473,8 +473,8 @@ def test_recipe_module_examples_run(module: str) -> None:
 
 def test_runs_go_to_edail_runs_when_it_is_set(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("EDAIL_RUNS", raising=False)
-    assert Config().output_dir == "runs"
+    assert Config().run.output_dir == "runs"
     monkeypatch.setenv("EDAIL_RUNS", str(tmp_path))
-    assert Config().output_dir == str(tmp_path) and parse_args(Config(), []).output_dir == str(tmp_path)
-    assert parse_args(Config(), ["--output-dir", "elsewhere"]).output_dir == "elsewhere"
+    assert Config().run.output_dir == str(tmp_path) and parse_args(Config(), []).run.output_dir == str(tmp_path)
+    assert parse_args(Config(), ["--output-dir", "elsewhere"]).run.output_dir == "elsewhere"
 

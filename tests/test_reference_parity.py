@@ -2,7 +2,6 @@
 they once differed (docs/concepts.md, "Deviations"), against hand-computed values."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -54,7 +53,7 @@ def value_targets(cfg: Config) -> list[float]:
         linear.weight.fill_(1.0)
         linear.bias.zero_()
     critic = ValueOperator(linear, in_keys=["observation"])
-    batch = build_ppo(dataclasses.replace(cfg, frames_per_batch=2, num_envs=2), actor, critic).compute_advantage(
+    batch = build_ppo(cfg.replace(frames_per_batch=2, num_envs=2), actor, critic).compute_advantage(
         one_step_episodes())
     return batch["value_target"].flatten().tolist()
 
@@ -159,7 +158,7 @@ def test_tuned_preset_takes_at_least_four_disc_steps() -> None:
 
 def test_default_batch_is_32_envs_by_128_steps() -> None:
     cfg = recipe_config("fetchpush")
-    train_env, vecnorm, eval_env, _ = build.make_envs(dataclasses.replace(cfg, eval_episodes=1))
+    train_env, vecnorm, eval_env, _ = build.make_envs(cfg.replace(eval_episodes=1))
     eval_env.close()
     actor, _ = make_actor_critic(16, 3, hidden=8, action_spec=train_env.action_spec)
     collector = build.make_collector(cfg, train_env, actor, vecnorm)
@@ -179,13 +178,13 @@ def test_no_env_reset_at_a_checkpoint(tmp_path: Path, monkeypatch: pytest.Monkey
         real(cfg, collector, seed, running=running)
 
     monkeypatch.setattr(loop, "reseed_collector", recording)
-    base = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), total_frames=2048,
+    base = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(total_frames=2048,
                                checkpoint_interval=512, eval_interval=0, output_dir=str(tmp_path), logger="none",
                                progress=False)
-    loop.train(dataclasses.replace(base, run_name="reference"))
+    loop.train(base.replace(run_name="reference"))
     assert calls == [base.seed]  # once, before the first frame
     calls.clear()
-    loop.train(dataclasses.replace(base, run_name="resets", reset_at_checkpoint=True))
+    loop.train(base.replace(run_name="resets", reset_at_checkpoint=True))
     assert calls == [base.seed + k * build.ENV_SEED_STRIDE for k in range(5)]  # and at every boundary
 
 
@@ -193,7 +192,7 @@ def test_no_env_reset_at_a_checkpoint(tmp_path: Path, monkeypatch: pytest.Monkey
 
 def test_gate_opens_after_floor_n_over_batch_batches() -> None:
     split = ExploratorySplit(capacity=1024)
-    trainer, batch_gate = trainer_of(Config(), split), trainer_of(Config(explore_gate="batch"), split)
+    trainer, batch_gate = trainer_of(Config(), split), trainer_of(Config.from_flat(explore_gate="batch"), split)
     split.buffer.extend(pairs(128))
     assert not trainer.gate_open(203) and batch_gate.gate_open(203)  # the reference needs more than 1 x 128
     split.buffer.extend(pairs(1))
@@ -248,8 +247,8 @@ def test_the_update_sets_tau_from_the_first_expert_batches() -> None:
 
 def test_tuned_preset_is_the_configuration_of_its_logged_runs() -> None:
     logged = ROOT / "docs/results/normaliser/edail_fetchpush_0.01_s0_bootsuccpos_lr3e-5_f64_5e6/config.json"
-    saved = dataclasses.asdict(Config.from_saved(json.loads(logged.read_text())))
-    tuned = dataclasses.asdict(apply_preset(recipe_config("fetchpush"), "tuned"))
+    saved = Config.from_saved(json.loads(logged.read_text())).flat()
+    tuned = apply_preset(recipe_config("fetchpush"), "tuned").flat()
     per_run = {"seed", "preset", "checkpoint_interval", "logger", "output_dir", "run_name", "resume", "progress",
                "stop_at_frames"}
     assert {k: v for k, v in tuned.items() if k not in per_run} == {k: v for k, v in saved.items()
@@ -258,4 +257,4 @@ def test_tuned_preset_is_the_configuration_of_its_logged_runs() -> None:
 
 def test_reference_preset_is_the_default_loop() -> None:
     cfg = recipe_config("fetchpush")
-    assert dataclasses.replace(apply_preset(cfg, "reference"), preset=None) == cfg
+    assert apply_preset(cfg, "reference").replace(preset=None) == cfg

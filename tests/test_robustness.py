@@ -1,7 +1,7 @@
 """Bad input at the boundary: each failure is a one-line message naming the file, key and shapes."""
 from __future__ import annotations
 
-import dataclasses
+import os
 import pickle
 import sys
 from pathlib import Path
@@ -119,11 +119,11 @@ def test_unknown_names_list_the_valid_ones() -> None:
     with pytest.raises(ValueError, match=r"unknown task 'pong'; valid tasks: fetchpush, fetchpush-v4, maze2d"):
         make_env("pong")
     with pytest.raises(ValueError, match=r"method must be one of edail, drail, diffail, gail, bc"):
-        Config(method="sqil")
+        Config.from_flat(method="sqil")
 
 
 def test_fewer_pairs_than_the_batch_are_drawn_with_replacement(tmp_path: Path, capsys) -> None:
-    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+    cfg = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(output_dir=str(tmp_path),
                               logger="none", progress=False, demo_fraction=0.001)  # 18 pairs < batch 32
     result = train(cfg)
     assert "expert batches are drawn with replacement" in capsys.readouterr().out
@@ -142,7 +142,7 @@ def test_non_finite_loss_stops_with_a_checkpoint(tmp_path: Path, monkeypatch) ->
         return out
 
     monkeypatch.setattr(DiscriminatorLoss, "forward", poisoned)
-    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+    cfg = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(output_dir=str(tmp_path),
                               logger="none", progress=False)
     with pytest.raises(FloatingPointError, match=r"non-finite disc/loss.* at 512 frames; state saved to .*"
                                                  r"nonfinite\.pt"):
@@ -171,7 +171,7 @@ def test_non_finite_observation_in_a_batch_stops_before_the_update(tmp_path: Pat
             return getattr(self.collector, name)
 
     monkeypatch.setattr(loop, "make_collector", lambda *a, **k: PoisonedCollector(real_make_collector(*a, **k)))
-    cfg = dataclasses.replace(apply_preset(Config(task="maze2d"), "smoke"), output_dir=str(tmp_path),
+    cfg = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(output_dir=str(tmp_path),
                               logger="none", progress=False)
     with pytest.raises(FloatingPointError, match=r"non-finite observation or action collected at 512 frames; "
                                                  r"state saved to .*nonfinite\.pt"):
@@ -180,22 +180,28 @@ def test_non_finite_observation_in_a_batch_stops_before_the_update(tmp_path: Pat
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--method", "nope"], "argument --method: invalid choice: 'nope'"),
-    (["--method", "drail", "--bias", "0.4"], "--method drail fixes bias = 0.0; drop --bias"),
+    # the command line's own errors, reported by tyro (a framed message on stderr, status 2)
+    (["--method", "nope"], "invalid choice 'nope' for argument '--method'"),
+    (["--progress", "maybe"], "expected a boolean (true/false), got 'maybe'"),
     (["--demo-fraction", "0"], "demo_fraction must be in (0, 1], got 0.0"),
-    (["--resume", "RUN/nope.pt"], "checkpoint RUN/nope.pt does not exist"),
-    (["--resume", "RUN/corrupt.pt"], "cannot load checkpoint RUN/corrupt.pt: the file is corrupt or not a checkpoint"),
+    (["--bogus", "1"], "Unrecognized options: --bogus"),
+    # input errors found after parsing: "<prog>: error: <message>", as argparse writes them
+    (["--method", "drail", "--bias", "0.4"], "edail_fetchpush.py: error: --method drail fixes bias = 0.0; drop --bias"),
+    (["--resume", "RUN/nope.pt"], "edail_fetchpush.py: error: checkpoint RUN/nope.pt does not exist"),
+    (["--resume", "RUN/corrupt.pt"],
+     "edail_fetchpush.py: error: cannot load checkpoint RUN/corrupt.pt: the file is corrupt or not a checkpoint"),
     (["--demos", "RUN/corrupt.pt", "--preset", "smoke", "--logger", "none"],
-     "RUN/corrupt.pt: cannot read demonstrations: not a readable .npz file of arrays"),
+     "edail_fetchpush.py: error: RUN/corrupt.pt: cannot read demonstrations: not a readable .npz file of arrays"),
 ])
-def test_bad_input_ends_with_an_argparse_style_error_and_no_traceback(tmp_path: Path, flags: list[str],
-                                                                       message: str) -> None:
+def test_bad_input_ends_with_a_message_status_2_and_no_traceback(tmp_path: Path, flags: list[str],
+                                                                  message: str) -> None:
     import subprocess
 
     (tmp_path / "corrupt.pt").write_bytes(b"\x00" * 16)
     flags = [f.replace("RUN", str(tmp_path)) for f in flags]
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "edail_fetchpush.py"), *flags,
-                          "--output-dir", str(tmp_path / "runs")], capture_output=True, text=True, timeout=300)
+                          "--output-dir", str(tmp_path / "runs")], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "COLUMNS": "400"})  # tyro frames its messages to the terminal width
     assert out.returncode == 2
-    assert f"edail_fetchpush.py: error: {message.replace('RUN', str(tmp_path))}" in out.stderr
+    assert message.replace("RUN", str(tmp_path)) in out.stderr
     assert "Traceback" not in out.stderr

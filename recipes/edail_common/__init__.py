@@ -2,8 +2,10 @@
 
 This is recipe code, not library code: ``edail_trl`` never imports it.
 """
-from .config import Config, PRESETS, parse_args
+from .config import (BCConfig, Config, DiscConfig, EDAILConfig, EnvConfig, PPOConfig, PRESETS, ResearchConfig,
+                     RunConfig, parse_args)
 from .entry import main
 from .loop import train
 
-__all__ = ["Config", "PRESETS", "main", "parse_args", "train"]
+__all__ = ["BCConfig", "Config", "DiscConfig", "EDAILConfig", "EnvConfig", "PPOConfig", "PRESETS", "ResearchConfig",
+           "RunConfig", "main", "parse_args", "train"]

@@ -5,7 +5,6 @@ frame budget and the curves draw it as a horizontal line, as in the paper's Fig.
 """
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import torch
@@ -24,35 +23,35 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
     """Fit the Gaussian actor to ``expert`` (raw observations) with ``BCLoss``; returns the last evaluation."""
     norm = demo_observation_norm(expert)  # fixed demo statistics, shared by the data and the eval env
     data = norm(expert.clone())
-    eval_env = make_env(cfg.task, num_envs=cfg.eval_episodes, seed=cfg.seed + 10_000, init_noise=cfg.init_noise)
+    eval_env = make_env(cfg.task, num_envs=cfg.run.eval_episodes, seed=cfg.seed + 10_000, init_noise=cfg.env.init_noise)
     eval_env = eval_env.append_transform(norm.clone()) if hasattr(eval_env, "append_transform") else eval_env
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-    actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+    actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                  action_spec=eval_env.action_spec)
-    loss_fn = BCLoss(actor, loss_type=cfg.bc_loss)
-    optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc_lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc_steps)
-    logger = make_logger(cfg.logger, run_dir, cfg.name, cfg.wandb_project, dataclasses.asdict(cfg))
+    loss_fn = BCLoss(actor, loss_type=cfg.bc.loss)
+    optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc.steps)
+    logger = make_logger(cfg.run.logger, run_dir, cfg.name, cfg.run.wandb_project, cfg.flat())
     record = MetricsRecord(run_dir / "metrics.jsonl")
     n = data.batch_size[0]
     result: dict[str, float] = {}
     try:
-        for step in range(1, cfg.bc_steps + 1):
-            out = loss_fn(data[torch.randint(n, (cfg.bc_batch_size,))])
+        for step in range(1, cfg.bc.steps + 1):
+            out = loss_fn(data[torch.randint(n, (cfg.bc.batch_size,))])
             optim.zero_grad(set_to_none=True)
             out["loss_bc"].backward()
             optim.step()
             sched.step()
-            last = step == cfg.bc_steps
-            if last or (cfg.bc_eval_interval and step % cfg.bc_eval_interval == 0):
+            last = step == cfg.bc.steps
+            if last or (cfg.bc.eval_interval and step % cfg.bc.eval_interval == 0):
                 eval_env.set_seed(cfg.seed + 10_000 + step)
                 with torch.random.fork_rng():
                     result = {f"eval/{k}": v for k, v in
-                              evaluate(actor, eval_env, deterministic=cfg.eval_deterministic).items()}
+                              evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic).items()}
                 row = {f"bc/{k}": v.item() for k, v in out.items()} | {"bc/step": float(step)} | result
                 log_metrics(logger, record, row, frames=0)
         save_checkpoint(run_dir / "final.pt", {"actor": actor.state_dict(), "obs_norm": norm.state_dict(),
-                                               "config": dataclasses.asdict(cfg), "frames": 0})
+                                               "config": cfg.flat(), "frames": 0})
     finally:
         eval_env.close()
         if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):

@@ -54,21 +54,23 @@ class Components:
 
 def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
     """The PPO updater of ``cfg`` (stock GAE + ClipPPOLoss, lr decayed linearly to 0 over the run)."""
-    iterations = -(-cfg.total_frames // cfg.frames_per_batch)
-    return PPOUpdater(actor, critic, lr=cfg.ppo_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
-                      clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, gamma=cfg.gamma,
-                      lmbda=cfg.gae_lambda, max_grad_norm=cfg.max_grad_norm, total_updates=iterations,
-                      bootstrap_truncation=cfg.bootstrap_truncation, bootstrap_success=cfg.bootstrap_success)
+    iterations = -(-cfg.total_frames // cfg.env.frames_per_batch)
+    return PPOUpdater(actor, critic, lr=cfg.ppo.lr, epochs=cfg.ppo.epochs, num_minibatches=cfg.ppo.minibatches,
+                      clip_epsilon=cfg.ppo.clip_epsilon, entropy_coeff=cfg.ppo.entropy_coeff, gamma=cfg.ppo.gamma,
+                      lmbda=cfg.ppo.gae_lambda, max_grad_norm=cfg.ppo.max_grad_norm, total_updates=iterations,
+                      bootstrap_truncation=cfg.ppo.bootstrap_truncation,
+                      bootstrap_success=cfg.research.bootstrap_success)
 
 
 def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit) -> DiscriminatorTrainer:
     """The discriminator update of ``cfg``: ``disc``'s loss (negatives, gradient penalty), its Adam optimiser
     and the schedule, gate and sampling of the exploratory positives from ``split``."""
-    loss = DiscriminatorLoss(disc, negatives=cfg.negatives, gradient_penalty_coeff=cfg.disc_grad_penalty)
-    return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc_lr), split,
-                                batch_size=cfg.disc_batch_size, epochs=cfg.disc_epochs, min_steps=cfg.disc_min_steps,
-                                exploratory=cfg.exploratory, explore_gate=cfg.explore_gate,
-                                explore_sampling=cfg.explore_sampling)
+    loss = DiscriminatorLoss(disc, negatives=cfg.edail.negatives, gradient_penalty_coeff=cfg.disc.grad_penalty)
+    return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc.lr), split,
+                                batch_size=cfg.disc.batch_size, epochs=cfg.disc.epochs,
+                                min_steps=cfg.research.disc_min_steps, exploratory=cfg.edail.exploratory,
+                                explore_gate=cfg.research.explore_gate,
+                                explore_sampling=cfg.research.explore_sampling)
 
 
 def expert_pairs(cfg: Config, demos: TensorDictBase | None = None) -> TensorDictBase:
@@ -81,18 +83,19 @@ def expert_pairs(cfg: Config, demos: TensorDictBase | None = None) -> TensorDict
 def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
     """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
     method = METHODS[cfg.method]
-    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                       action_spec=action_spec)
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
-    admissible = admissible_rule(cfg.task) if cfg.explore_admissible else None  # fails before any frame
-    split = ExploratorySplit(capacity=cfg.explore_capacity, tau_min=cfg.tau_min,
-                             support_margin=cfg.explore_support_margin or None,
-                             admit_key=ADMISSIBLE if cfg.explore_admissible else None)
+    admissible = admissible_rule(cfg.task) if cfg.research.explore_admissible else None  # fails before any frame
+    split = ExploratorySplit(capacity=cfg.edail.capacity, tau_min=cfg.edail.tau_min,
+                             support_margin=cfg.research.explore_support_margin or None,
+                             admit_key=ADMISSIBLE if cfg.research.explore_admissible else None)
     trainer = build_trainer(cfg, disc, split)
-    reward = AsymmetricReward(bias=cfg.bias, reward_map=method.reward_map, normalize_returns=cfg.reward_norm,
-                              gamma=cfg.gamma)
+    reward = AsymmetricReward(bias=cfg.edail.bias, reward_map=method.reward_map,
+                              normalize_returns=cfg.edail.reward_norm, gamma=cfg.ppo.gamma)
     ppo = build_ppo(cfg, actor, critic)
-    scorer = DrawAveragedLogit(disc, cfg.reward_draws) if disc is not None and cfg.reward_draws > 1 else disc
+    draws = cfg.research.reward_draws
+    scorer = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else disc
     return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible)
 
 
@@ -118,9 +121,9 @@ def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float
 
 
 def train_env_options(cfg: Config) -> dict[str, Any]:
-    """Task options of the *training* envs only: ``end_on_success=False`` when ``cfg.train_end_on_success`` is
+    """Task options of the *training* envs only: ``end_on_success=False`` when ``cfg.env.train_end_on_success`` is
     off and the task ends at success (the evaluation envs always keep the task's protocol)."""
-    if not cfg.train_end_on_success and task_spec(cfg.task).end_on_success:
+    if not cfg.env.train_end_on_success and task_spec(cfg.task).end_on_success:
         return {"end_on_success": False}
     return {}
 
@@ -129,10 +132,10 @@ def make_envs(cfg: Config) -> tuple[TransformedEnv, StableVecNorm, TransformedEn
     """``(train_env, vecnorm, eval_env, eval_vecnorm)`` of ``cfg``: ``num_envs`` training envs sharing one
     normaliser (seeds ``seed + i``), and ``eval_episodes`` evaluation envs (seeds ``seed + 10000 + i``) whose
     normaliser :func:`evaluate_now` loads from the training one."""
-    norm = dict(obs_norm_decay=cfg.obs_norm_decay, obs_clip=cfg.obs_clip)
-    train_env = make_train_env(cfg.task, cfg.num_envs, cfg.seed, cfg.init_noise, **norm,
+    norm = dict(obs_norm_decay=cfg.env.obs_norm_decay, obs_clip=cfg.env.obs_clip)
+    train_env = make_train_env(cfg.task, cfg.env.num_envs, cfg.seed, cfg.env.init_noise, **norm,
                                env_options=train_env_options(cfg))
-    eval_env = make_train_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000, cfg.init_noise, **norm)
+    eval_env = make_train_env(cfg.task, cfg.run.eval_episodes, cfg.seed + 10_000, cfg.env.init_noise, **norm)
     return train_env, env_vecnorm(train_env), eval_env, env_vecnorm(eval_env)
 
 
@@ -166,7 +169,7 @@ def load_vecnorm_state(vecnorm: VecNormV2, state: dict[str, Any]) -> None:
 
 
 def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: VecNormV2) -> Any:
-    """The training collector of ``cfg.collector`` (batches ``[num_envs, frames_per_batch / num_envs]``).
+    """The training collector of ``cfg.env.collector`` (batches ``[num_envs, frames_per_batch / num_envs]``).
 
     * ``"sync"`` (default): ``Collector(train_env, actor)`` in this process, the reference's behaviour.
     * ``"multisync"``: ``MultiSyncCollector`` of ``collector_workers`` processes with ``num_envs / workers``
@@ -181,21 +184,22 @@ def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: 
     here; it served for the specs) and share ``vecnorm``'s statistics with them. Their step order across
     processes is the OS scheduler's, so they are not bit-reproducible.
     """
-    if cfg.collector == "sync":
-        return Collector(train_env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
+    if cfg.env.collector == "sync":
+        return Collector(train_env, actor, frames_per_batch=cfg.env.frames_per_batch, total_frames=-1,
                          auto_register_policy_transforms=False)
     stats = share_vecnorm_stats(vecnorm)
     train_env.close()
-    workers = cfg.collector_workers
-    per_worker = cfg.num_envs // workers if cfg.collector == "multisync" else cfg.num_envs
+    workers = cfg.env.collector_workers
+    per_worker = cfg.env.num_envs // workers if cfg.env.collector == "multisync" else cfg.env.num_envs
     env_kwargs = [dict(task=cfg.task, num_envs=per_worker, seed=cfg.seed + i * per_worker,
-                       init_noise=cfg.init_noise, stats=stats, lock=vecnorm.lock, obs_norm_decay=cfg.obs_norm_decay,
-                       obs_clip=cfg.obs_clip, env_options=train_env_options(cfg)) for i in range(workers)]
+                       init_noise=cfg.env.init_noise, stats=stats, lock=vecnorm.lock,
+                       obs_norm_decay=cfg.env.obs_norm_decay, obs_clip=cfg.env.obs_clip,
+                       env_options=train_env_options(cfg)) for i in range(workers)]
     # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
     # function itself is cloudpickled, which would copy tensors bound into it.
-    common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.frames_per_batch, total_frames=-1,
-                  num_threads=cfg.threads, auto_register_policy_transforms=False)
-    if cfg.collector == "multisync":
+    common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.env.frames_per_batch, total_frames=-1,
+                  num_threads=cfg.run.threads, auto_register_policy_transforms=False)
+    if cfg.env.collector == "multisync":
         return MultiSyncCollector([make_train_env] * workers, actor, cat_results=0, **common)
     return MultiAsyncCollector([make_train_env] * workers, actor, **common)
 
@@ -212,7 +216,7 @@ def close_collector(collector: Any) -> None:
 def reseed_collector(cfg: Config, collector: Any, seed: int, *, running: bool) -> None:
     """``collector.set_seed(seed); collector.reset()``, except for a running ``"async"`` collector, whose
     workers are mid-batch (its runs are not reproducible anyway)."""
-    if running and cfg.collector == "async":
+    if running and cfg.env.collector == "async":
         return
     collector.set_seed(seed)
     collector.reset()

@@ -1,17 +1,30 @@
-"""The training configuration: one dataclass, a short note per field, presets, and a CLI parser.
+"""The training configuration: a dataclass per component, a short note per field, presets, and the CLI.
 
 Every recipe (``recipes/edail_<task>.py``) is a :class:`Config` with its task's Table I values and a call to
-:func:`edail_common.main` (``train`` after parsing the flags). Any field can be overridden on the command line
-(``--field-name value``).
+:func:`edail_common.main`. The groups follow the pieces of Algorithm 1: ``env`` (envs, collection,
+observation normaliser), ``disc`` (the diffusion discriminator), ``edail`` (the exploratory positives and the
+asymmetric reward), ``ppo``, ``bc`` (the BC baseline), ``run`` (evaluation, logging, checkpoints) and
+``research`` (options that change what the reference does; docs/concepts.md, "Deviations").
+
+Every field also has a *flat name*, unique across groups (``ppo.lr`` is ``ppo_lr``): it is the command-line
+flag (``--ppo-lr 3e-5``), the key of presets and grid overrides, and the key under which runs save their
+config (checkpoints, ``config.json``), so runs saved before the grouping still load.
+
+    >>> cfg = Config.from_flat(task="maze2d", ppo_lr=3e-5)
+    >>> cfg.ppo.lr, cfg.flat()["ppo_lr"], cfg.replace(seed=3).seed
+    (3e-05, 3e-05, 3)
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
+import sys
 from dataclasses import dataclass, field, fields
-from typing import Any, get_type_hints
+from pathlib import Path
+from typing import Annotated, Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
+
+import tyro
 
 from edail_trl.errors import InputError
 from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES
@@ -24,211 +37,338 @@ LOGGERS = ("wandb", "csv", "none")
 # sync: the reference (one in-process Collector); the other two are opt-in speed modes (docs/benchmarks.md)
 COLLECTORS = ("sync", "multisync", "async")
 
-
-def _f(default: Any, note: str, **kw: Any) -> Any:
-    return field(default=default, metadata={"help": note, **kw})
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
 
 
-def _parse_bool(text: str) -> bool:
-    if text.lower() in ("1", "true", "yes", "on"):
-        return True
-    if text.lower() in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
+def _bool_from_str(args: list[str]) -> bool:
+    text = args[0].lower()
+    if text in _TRUE or text in _FALSE:
+        return text in _TRUE
+    raise ValueError(f"expected a boolean (true/false), got {args[0]!r}")
 
 
-def _parse_success_mode(text: str) -> bool | str:
-    return "positive" if text.lower() == "positive" else _parse_bool(text)
+def _success_mode_from_str(args: list[str]) -> bool | str:
+    return "positive" if args[0].lower() == "positive" else _bool_from_str(args)
+
+
+# Command-line syntax kept from before the CLI was generated: booleans as values (``--progress false``), ints
+# in float notation (``--total-frames 2e6``), and the success-bootstrap mode ``false|true|positive``.
+Bool = Annotated[bool, tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="{true,false}", instance_from_str=_bool_from_str, is_instance=lambda x: isinstance(x, bool),
+    str_from_instance=lambda x: [str(x).lower()])]
+Int = Annotated[int, tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="INT", instance_from_str=lambda a: int(float(a[0])),
+    is_instance=lambda x: isinstance(x, int) and not isinstance(x, bool), str_from_instance=lambda x: [str(x)])]
+SuccessMode = Annotated[Union[bool, str], tyro.constructors.PrimitiveConstructorSpec(
+    nargs=1, metavar="{false,true,positive}", instance_from_str=_success_mode_from_str,
+    is_instance=lambda x: x in SUCCESS_BOOTSTRAP_MODES, str_from_instance=lambda x: [str(x).lower()])]
+
+
+def opt(flat: str, note: str) -> Any:
+    """A field's flat name (its flag, ``--`` + the name with ``-``) and its help note."""
+    return tyro.conf.arg(name=flat.replace("_", "-"), prefix_name=False, help=note)
+
+
+@dataclass
+class EnvConfig:
+    """Training envs, collection and the observation normaliser."""
+
+    init_noise: Annotated[float, opt("init_noise", "uniform noise on initial states, train and eval (paper's Ant "
+                                     "ablation: 0.01 / 0.03 / 0.05)")] = 0.0
+    num_envs: Annotated[Int, opt("num_envs", "parallel training envs (reference: 32); frames_per_batch is split "
+                                 "across them")] = 32
+    frames_per_batch: Annotated[Int, opt("frames_per_batch", "frames per PPO iteration (reference: 32 envs x 128 "
+                                         "steps)")] = 4096
+    collector: Annotated[Literal["sync", "multisync", "async"], opt(
+        "collector", "sync: in-process Collector (reference, bit-reproducible); multisync: collector_workers "
+        "processes step num_envs/workers envs each, same policy per batch; async: the next batch is collected "
+        "during the update (policy lag); see docs/benchmarks.md")] = "sync"
+    collector_workers: Annotated[Int, opt("collector_workers", "worker processes of the multisync / async "
+                                          "collectors")] = 2
+    obs_norm_decay: Annotated[float, opt("obs_norm_decay", "decay per frame of the observation normaliser's "
+                                         "running mean/var (1.0: count-based, the reference's VecNormalize; < 1: "
+                                         "VecNormV2's EMA, memory ~1/(1-decay) frames)")] = 1.0
+    obs_clip: Annotated[float, opt("obs_clip", "clip normalised observations to +-obs_clip, for the policy, D and "
+                                   "the expert batches (reference: 10; 0: no clip)")] = 10.0
+    train_end_on_success: Annotated[Bool, opt("train_end_on_success", "training episodes end at the first "
+                                              "success, as the task does (False: they run on to the time limit, "
+                                              "success stays sticky; evaluation keeps the task's protocol)")] = True
+
+
+@dataclass
+class DiscConfig:
+    """The DRAIL diffusion discriminator and its update."""
+
+    hidden: Annotated[Int, opt("disc_hidden", "width of the denoiser MLP (Table I 'D Hidden Dim')")] = 1024
+    depth: Annotated[Int, opt("disc_depth", "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see "
+                              "docs/concepts.md)")] = 3
+    lr: Annotated[float, opt("disc_lr", "Adam learning rate of the discriminator (Table I 'D LR')")] = 1e-3
+    batch_size: Annotated[Int, opt("disc_batch_size", "expert, exploratory and agent minibatch size (Table I "
+                                   "'Batch Size')")] = 128
+    epochs: Annotated[Int, opt("disc_epochs", "passes over the expert minibatches per iteration (reference "
+                               "n-drail-epochs)")] = 1
+    num_samples: Annotated[Int, opt("disc_num_samples", "(t, eps) draws averaged per diffusion loss (reference: "
+                                    "1)")] = 1
+    grad_penalty: Annotated[float, opt("disc_grad_penalty", "gradient-penalty coefficient (reference: 0)")] = 0.0
+
+
+@dataclass
+class EDAILConfig:
+    """EDAIL's two changes to DRAIL: exploratory positives (Eq. 3-5) and the asymmetric reward (Eq. 8)."""
+
+    bias: Annotated[float, opt("bias", "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")] = 0.4
+    exploratory: Annotated[Bool, opt("exploratory", "use agent pairs with D >= tau as extra positives "
+                                     "(Eq. 3-5)")] = True
+    capacity: Annotated[Int, opt("explore_capacity", "FIFO capacity of the exploratory buffer (reference: 1024; "
+                                 "docs/concepts.md, \"Deviations\", note 4)")] = 1024
+    tau_min: Annotated[float, opt("tau_min", "lower clip of tau = mean D(expert) (reference: 0.9)")] = 0.9
+    negatives: Annotated[Literal["below_tau", "all"], opt(
+        "negatives", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the paper's pi_n, "
+        "D < tau; docs/experiments/negatives-all-vs-below-tau.md)")] = "all"
+    reward_norm: Annotated[Bool, opt("reward_norm", "divide the IL reward by the std of its discounted return "
+                                     "(reference)")] = True
+
+
+@dataclass
+class PPOConfig:
+    """The PPO learner (stock ClipPPOLoss, GAE once per rollout, lr decayed linearly to 0)."""
+
+    hidden: Annotated[Int, opt("ppo_hidden", "width of the 2-hidden-layer tanh actor and critic (Table I 'PPO "
+                               "Hidden Dim')")] = 256
+    lr: Annotated[float, opt("ppo_lr", "Adam learning rate of actor and critic, decayed linearly to 0")] = 1e-4
+    epochs: Annotated[Int, opt("ppo_epochs", "PPO epochs per iteration")] = 10
+    minibatches: Annotated[Int, opt("ppo_minibatches", "minibatches per PPO epoch")] = 32
+    clip_epsilon: Annotated[float, opt("clip_epsilon", "PPO ratio clip (also the value clip)")] = 0.2
+    entropy_coeff: Annotated[float, opt("entropy_coeff", "entropy bonus coefficient")] = 1e-3
+    gamma: Annotated[float, opt("gamma", "discount")] = 0.99
+    gae_lambda: Annotated[float, opt("gae_lambda", "GAE lambda")] = 0.95
+    max_grad_norm: Annotated[float, opt("max_grad_norm", "gradient-norm clip of the PPO update")] = 0.5
+    bootstrap_truncation: Annotated[Bool, opt("bootstrap_truncation", "GAE bootstraps at the time limit (False: "
+                                              "the time limit is a terminal, as the reference's wrappers make it "
+                                              "for Fetch, Hand and Maze; its Hopper, Walker and Ant bootstrap, and "
+                                              "their recipes say so)")] = False
+    log_std_init: Annotated[float, opt("log_std_init", "initial state-independent log-std of the Gaussian "
+                                       "policy")] = 0.0
+
+
+@dataclass
+class BCConfig:
+    """The BC baseline (method bc): supervised on the demonstrations; the env only evaluates."""
+
+    steps: Annotated[Int, opt("bc_steps", "Adam steps on the demonstrations")] = 5000
+    batch_size: Annotated[Int, opt("bc_batch_size", "BC minibatch size (reference traj-batch-size)")] = 128
+    lr: Annotated[float, opt("bc_lr", "BC Adam learning rate, cosine-decayed to 0")] = 1e-3
+    loss: Annotated[Literal["nll", "mse"], opt("bc_loss", "BC loss: Gaussian NLL of the expert action, or MSE of "
+                                               "the mean")] = "nll"
+    eval_interval: Annotated[Int, opt("bc_eval_interval", "BC steps between evaluations (0: only at the "
+                                      "end)")] = 1000
+
+
+@dataclass
+class RunConfig:
+    """Evaluation, logging, checkpoints, threads."""
+
+    eval_interval: Annotated[Int, opt("eval_interval", "frames between evaluations (0: only at the end)")] = 100_000
+    eval_episodes: Annotated[Int, opt("eval_episodes", "episodes per evaluation (one per eval env)")] = 20
+    eval_deterministic: Annotated[Bool, opt("eval_deterministic", "evaluate the mean action (reference: "
+                                            "stochastic policy)")] = False
+    checkpoint_interval: Annotated[Int, opt("checkpoint_interval", "frames between checkpoints (always one at "
+                                            "the end)")] = 500_000
+    logger: Annotated[Literal["wandb", "csv", "none"], opt("logger", "wandb (offline unless logged in), csv or "
+                                                           "none")] = "wandb"
+    wandb_project: Annotated[str, opt("wandb_project", "W&B project")] = "edail_trl"
+    output_dir: Annotated[str, opt("output_dir", "runs are written to <output_dir>/<run_name>/ (default: "
+                                   "$EDAIL_RUNS, else runs/; keep long runs outside a checkout that may be "
+                                   "replaced)")] = field(default_factory=lambda: os.environ.get("EDAIL_RUNS", "runs"))
+    run_name: Annotated[Optional[str], opt("run_name", "default: <method>_<task>_<fraction>_s<seed>")] = None
+    resume: Annotated[Optional[str], opt("resume", "checkpoint file to continue from (its config is the base; "
+                                         "flags override)")] = None
+    stop_at_frames: Annotated[Int, opt("stop_at_frames", "checkpoint and exit at the first iteration that reaches "
+                                       "this many frames (0: run to total_frames); schedules still span "
+                                       "total_frames, so the run resumes on exactly; not inherited by "
+                                       "--resume")] = 0
+    keep_checkpoints: Annotated[Bool, opt("keep_checkpoints", "also keep checkpoint_<frames>.pt at every "
+                                          "checkpoint, not just the last")] = False
+    threads: Annotated[Int, opt("threads", "torch threads (tiny nets: 1 is fastest)")] = 1
+    progress: Annotated[Bool, opt("progress", "show a progress bar")] = True
+
+
+@dataclass
+class ResearchConfig:
+    """Options that change what the reference does, each off (= the reference) by default; docs/concepts.md,
+    "Deviations", lists each with its measured effect."""
+
+    reset_at_checkpoint: Annotated[Bool, opt("reset_at_checkpoint", "reset and reseed every training env at each "
+                                             "checkpoint, so that a resumed run is bit-identical to an "
+                                             "uninterrupted one (False: the reference, envs only reset at episode "
+                                             "ends; a resumed run starts fresh episodes once)")] = False
+    disc_common_noise: Annotated[Bool, opt("disc_common_noise", "both class branches on the same (t, eps) draws "
+                                           "(False: each branch draws its own, the reference)")] = False
+    disc_antithetic: Annotated[Bool, opt("disc_antithetic", "antithetic timesteps t / T-1-t (DRAIL code) instead "
+                                         "of uniform (EDAIL)")] = False
+    disc_min_steps: Annotated[Int, opt("disc_min_steps", "at least this many disc steps per iteration, via extra "
+                                       "passes over a small expert set (1: the reference's disc_epochs x expert "
+                                       "batches, 1 at 1 % Push)")] = 1
+    reward_draws: Annotated[Int, opt("reward_draws", "(t, eps) draws averaged per pair for the reward (the "
+                                     "exploratory split and the loss keep one draw; reference: 1)")] = 1
+    explore_sampling: Annotated[Literal["without_replacement", "with_replacement"], opt(
+        "explore_sampling", "how exploratory batches are drawn: 'without_replacement' (the reference: each disc "
+        "update shuffles the buffer once into disjoint batches) or 'with_replacement' (each step draws "
+        "uniformly with replacement)")] = "without_replacement"
+    explore_gate: Annotated[Literal["reference", "batch"], opt(
+        "explore_gate", "when exploratory pairs join the positives: 'reference' (once the buffer holds more than "
+        "floor(N_expert / batch) batches of pairs, and a second expert batch stands in before; with N_expert >= "
+        "capacity it never opens) or 'batch' (once it holds one batch; the expert batch alone before)")] = "reference"
+    explore_support_margin: Annotated[float, opt("explore_support_margin", "> 0: a pair is exploratory only inside "
+                                                 "the expert set's per-feature box of normalised observations "
+                                                 "widened by this margin (0: off, the paper)")] = 0.0
+    explore_admissible: Annotated[Bool, opt("explore_admissible", "a pair is exploratory only in states the "
+                                            "task's admissible rule accepts (fetchpush: block on the table; off: "
+                                            "the paper)")] = False
+    bootstrap_success: Annotated[SuccessMode, opt("bootstrap_success", "GAE bootstraps from the critic's value "
+                                                  "at a success that ends the episode (an absorbing state instead "
+                                                  "of a terminal worth 0); 'positive': only where that value is "
+                                                  "positive, i.e. from max(V, 0)")] = False
+    bootstrap_success_until: Annotated[Int, opt("bootstrap_success_until", "with bootstrap_success: from this "
+                                                "many frames on, successes are true terminals again, as in the "
+                                                "reference (0: never)")] = 0
+
+
+_GROUPS = {"env": EnvConfig, "disc": DiscConfig, "edail": EDAILConfig, "ppo": PPOConfig, "bc": BCConfig,
+           "run": RunConfig, "research": ResearchConfig}
 
 
 @dataclass
 class Config:
-    # --- experiment -------------------------------------------------------------------------------------
-    task: str = _f("fetchpush", "task name, see edail_trl.envs.TASKS")
-    method: str = _f("edail", "which composition of components to train", choices=METHODS)
-    seed: int = _f(0, "seeds torch, the demo subset and the envs (env i gets seed + i)")
-    total_frames: int = _f(5_000_000, "environment steps to train for (Table I 'Env Steps')")
-    preset: str | None = _f(None, "named override set applied before the CLI overrides: 'smoke', "
-                                   "'reference', 'tuned' (see PRESETS)")
-    # --- data -------------------------------------------------------------------------------------------
-    demos: str | None = _f(None, "path of a demonstration .npz; default: the task's shipped dataset")
-    demo_fraction: float = _f(0.01, "fraction of the demonstration pairs used (paper: 0.01 or 0.1)")
-    init_noise: float = _f(0.0, "uniform noise on initial states, train and eval (paper's Ant ablation: "
-                                "0.01 / 0.03 / 0.05)")
-    # --- collection -------------------------------------------------------------------------------------
-    num_envs: int = _f(32, "parallel training envs (reference: 32); frames_per_batch is split across them")
-    frames_per_batch: int = _f(4096, "frames per PPO iteration (reference: 32 envs x 128 steps)")
-    reset_at_checkpoint: bool = _f(False, "reset and reseed every training env at each checkpoint, so that a "
-                                          "resumed run is bit-identical to an uninterrupted one (False: the "
-                                          "reference, envs only reset at episode ends; a resumed run starts "
-                                          "fresh episodes once, at the resume point)")
-    collector: str = _f("sync", "sync: in-process Collector (reference, bit-reproducible); multisync: collector_workers "
-                                "processes step num_envs/workers envs each, same policy per batch; async: the next batch "
-                                "is collected during the update (policy lag); see docs/benchmarks.md",
-                        choices=COLLECTORS)
-    collector_workers: int = _f(2, "worker processes of the multisync / async collectors")
-    obs_norm_decay: float = _f(1.0, "decay per frame of the observation normaliser's running mean/var (1.0: "
-                                     "count-based, the reference's VecNormalize; < 1: VecNormV2's EMA, memory "
-                                     "~1/(1-decay) frames; 0.9999 was an earlier default)")
-    obs_clip: float = _f(10.0, "clip normalised observations to +-obs_clip, for the policy, D and the expert "
-                               "batches (reference: 10; 0: no clip, an earlier default)")
-    train_end_on_success: bool = _f(True, "training episodes end at the first success, as the task does (False: "
-                                          "they run on to the time limit, success stays sticky; evaluation keeps "
-                                          "the task's protocol; no effect on tasks that never end at success)")
-    # --- discriminator (DRAIL diffusion classifier) -----------------------------------------------------
-    disc_hidden: int = _f(1024, "width of the denoiser MLP (Table I 'D Hidden Dim')")
-    disc_depth: int = _f(3, "hidden layers computed (Table I 'D Layer' 5 -> 3, 3 -> 1; see docs/concepts.md)")
-    disc_lr: float = _f(1e-3, "Adam learning rate of the discriminator (Table I 'D LR')")
-    disc_batch_size: int = _f(128, "expert, exploratory and agent minibatch size (Table I 'Batch Size')")
-    disc_epochs: int = _f(1, "passes over the expert minibatches per iteration (reference n-drail-epochs)")
-    disc_num_samples: int = _f(1, "(t, eps) draws averaged per diffusion loss (reference: 1)")
-    disc_antithetic: bool = _f(False, "antithetic timesteps t / T-1-t (DRAIL code) instead of uniform (EDAIL)")
-    disc_grad_penalty: float = _f(0.0, "gradient-penalty coefficient (reference: 0)")
-    disc_common_noise: bool = _f(False, "both class branches on the same (t, eps) draws (False: each branch "
-                                        "draws its own, the reference)")
-    reward_draws: int = _f(1, "(t, eps) draws averaged per pair for the reward (the exploratory split and the "
-                              "loss keep one draw; reference: 1)")
-    disc_min_steps: int = _f(1, "at least this many disc steps per iteration, via extra passes over a small "
-                                "expert set (1: the reference's disc_epochs x expert batches, 1 at 1 % Push)")
-    # --- EDAIL -------------------------------------------------------------------------------------------
-    bias: float = _f(0.4, "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")
-    exploratory: bool = _f(True, "use agent pairs with D >= tau as extra positives (Eq. 3-5)")
-    explore_capacity: int = _f(1024, "FIFO capacity of the exploratory buffer (reference: 1024; docs/concepts.md, "
-                                     "\"Deviations\", note 4)")
-    tau_min: float = _f(0.9, "lower clip of tau = mean D(expert) (reference: 0.9)")
-    explore_sampling: str = _f("without_replacement", "how exploratory batches are drawn: "
-                               "'without_replacement' (the reference: each disc update shuffles the buffer "
-                               "once into disjoint batches, and the update ends when they run out) or "
-                               "'with_replacement' (each step draws uniformly with replacement)",
-                               choices=("without_replacement", "with_replacement"))
-    explore_gate: str = _f("reference", "when exploratory pairs join the positives: 'reference' (once the buffer "
-                                        "holds more than floor(N_expert / batch) batches of pairs, and a second "
-                                        "expert batch stands in before; with N_expert >= capacity it never "
-                                        "opens) or 'batch' (once it holds one batch; the expert batch alone "
-                                        "before)", choices=("reference", "batch"))
-    explore_support_margin: float = _f(0.0, "> 0: a pair is exploratory only inside the expert set's "
-                                            "per-feature box of normalised observations widened by this "
-                                            "margin (0: off, the paper; docs/concepts.md, \"Deviations\", note 20)")
-    explore_admissible: bool = _f(False, "a pair is exploratory only in states the task's admissible rule "
-                                         "accepts (fetchpush: block on the table; off: the paper; "
-                                         "docs/concepts.md, \"Deviations\", note 21)")
-    negatives: str = _f("all", "agent pairs used as negatives: 'all' (the reference code) or 'below_tau' (the "
-                               "paper's pi_n, D < tau; it let the exploratory buffer lock onto off-table "
-                               "FetchPush states, docs/experiments/negatives-all-vs-below-tau.md)",
-                               choices=("below_tau", "all"))
-    reward_norm: bool = _f(True, "divide the IL reward by the std of its discounted return (reference)")
-    # --- PPO ---------------------------------------------------------------------------------------------
-    ppo_hidden: int = _f(256, "width of the 2-hidden-layer tanh actor and critic (Table I 'PPO Hidden Dim')")
-    ppo_lr: float = _f(1e-4, "Adam learning rate of actor and critic, decayed linearly to 0")
-    ppo_epochs: int = _f(10, "PPO epochs per iteration")
-    ppo_minibatches: int = _f(32, "minibatches per PPO epoch")
-    clip_epsilon: float = _f(0.2, "PPO ratio clip (also the value clip)")
-    entropy_coeff: float = _f(1e-3, "entropy bonus coefficient")
-    gamma: float = _f(0.99, "discount")
-    gae_lambda: float = _f(0.95, "GAE lambda")
-    max_grad_norm: float = _f(0.5, "gradient-norm clip of the PPO update")
-    bootstrap_truncation: bool = _f(False, "GAE bootstraps at the time limit (False: the time limit is a "
-                                           "terminal, as the reference's wrappers make it for Fetch, Hand and "
-                                           "Maze; its Hopper, Walker and Ant bootstrap, and their recipes say so)")
-    bootstrap_success: bool | str = _f(False, "GAE bootstraps from the critic's value at a success that ends the "
-                                              "episode (an absorbing state instead of a terminal worth 0; against "
-                                              "survival bias, docs/concepts.md); 'positive': only where that value "
-                                              "is positive, i.e. from max(V, 0)", parse=_parse_success_mode)
-    bootstrap_success_until: int = _f(0, "with bootstrap_success: from this many frames on, successes are true "
-                                         "terminals again, as in the reference (0: never)")
-    log_std_init: float = _f(0.0, "initial state-independent log-std of the Gaussian policy")
-    # --- BC (method bc: supervised on the demonstrations; the env only evaluates) -----------------------
-    bc_steps: int = _f(5000, "Adam steps on the demonstrations")
-    bc_batch_size: int = _f(128, "BC minibatch size (reference traj-batch-size)")
-    bc_lr: float = _f(1e-3, "BC Adam learning rate, cosine-decayed to 0")
-    bc_loss: str = _f("nll", "BC loss: Gaussian NLL of the expert action, or MSE of the mean", choices=("nll", "mse"))
-    bc_eval_interval: int = _f(1000, "BC steps between evaluations (0: only at the end)")
-    # --- evaluation, logging, checkpoints ----------------------------------------------------------------
-    eval_interval: int = _f(100_000, "frames between evaluations (0: only at the end)")
-    eval_episodes: int = _f(20, "episodes per evaluation (one per eval env)")
-    eval_deterministic: bool = _f(False, "evaluate the mean action (reference: stochastic policy)")
-    checkpoint_interval: int = _f(500_000, "frames between checkpoints (always one at the end)")
-    logger: str = _f("wandb", "wandb (offline unless logged in), csv or none", choices=LOGGERS)
-    wandb_project: str = _f("edail_trl", "W&B project")
-    output_dir: str = field(default_factory=lambda: os.environ.get("EDAIL_RUNS", "runs"), metadata={
-        "help": "runs are written to <output_dir>/<run_name>/ (default: $EDAIL_RUNS, else runs/; keep long runs "
-                "outside a checkout that may be replaced)"})
-    run_name: str | None = _f(None, "default: <method>_<task>_<fraction>_s<seed>")
-    resume: str | None = _f(None, "checkpoint file to continue from (its config is the base; flags override)")
-    stop_at_frames: int = _f(0, "checkpoint and exit at the first iteration that reaches this many frames (0: run "
-                                "to total_frames); schedules still span total_frames, so the run resumes on "
-                                "exactly; not inherited by --resume")
-    keep_checkpoints: bool = _f(False, "also keep checkpoint_<frames>.pt at every checkpoint, not just the last")
-    threads: int = _f(1, "torch threads (tiny nets: 1 is fastest)")
-    progress: bool = _f(True, "show a progress bar")
+    """One run: what to train on, and one group per component."""
+
+    task: Annotated[str, opt("task", "task name, see edail_trl.envs.TASKS")] = "fetchpush"
+    method: Annotated[Literal[METHODS], opt("method", "which composition of components to train "  # type: ignore
+                                            "(docs/methods.md)")] = "edail"
+    seed: Annotated[Int, opt("seed", "seeds torch, the demo subset and the envs (env i gets seed + i)")] = 0
+    total_frames: Annotated[Int, opt("total_frames", "environment steps to train for (Table I 'Env "
+                                     "Steps')")] = 5_000_000
+    demos: Annotated[Optional[str], opt("demos", "path of a demonstration .npz; default: the task's shipped "
+                                        "dataset")] = None
+    demo_fraction: Annotated[float, opt("demo_fraction", "fraction of the demonstration pairs used (paper: 0.01 "
+                                        "or 0.1)")] = 0.01
+    preset: Annotated[Optional[str], opt("preset", "named override set applied before the flags: 'smoke', "
+                                         "'reference', 'tuned' (see PRESETS)")] = None
+    env: EnvConfig = field(default_factory=EnvConfig)
+    disc: DiscConfig = field(default_factory=DiscConfig)
+    edail: EDAILConfig = field(default_factory=EDAILConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    bc: BCConfig = field(default_factory=BCConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    research: ResearchConfig = field(default_factory=ResearchConfig)
+
+    # ------------------------------------------------------------------ flat names
+    @classmethod
+    def from_flat(cls, **values: Any) -> "Config":
+        """The config with ``values`` (flat names) over the defaults."""
+        unknown = sorted(set(values) - set(FLAT_FIELDS))
+        if unknown:
+            raise InputError(f"unknown config field(s) {', '.join(unknown)}")
+        top = {k: v for k, v in values.items() if FLAT_FIELDS[k][0] is None}
+        groups = {g: kind(**{FLAT_FIELDS[k][1]: v for k, v in values.items() if FLAT_FIELDS[k][0] == g})
+                  for g, kind in _GROUPS.items()}
+        return cls(**top, **groups)
+
+    def flat(self) -> dict[str, Any]:
+        """``{flat name: value}`` of every field: what runs save and what presets and flags override."""
+        return {name: getattr(self, attr) if group is None else getattr(getattr(self, group), attr)
+                for name, (group, attr) in FLAT_FIELDS.items()}
+
+    def replace(self, **values: Any) -> "Config":
+        """A copy with ``values`` (flat names) replaced: ``cfg.replace(ppo_lr=3e-5, seed=2)``."""
+        return Config.from_flat(**{**self.flat(), **values})
 
     @classmethod
     def from_saved(cls, saved: dict[str, Any]) -> "Config":
-        """The config of a saved run (a checkpoint's ``"config"``). A field the saved run predates takes the
-        value it had then (:data:`SAVED_DEFAULTS`), so an old run resumes and is evaluated as it ran.
+        """The config of a saved run (a checkpoint's ``"config"``, flat names). A field the saved run predates
+        takes the value it had then (:data:`SAVED_DEFAULTS`), so an old run resumes and is evaluated as it ran.
 
-        >>> Config.from_saved({"task": "fetchpush"}).obs_norm_decay   # saved before the field existed
+        >>> Config.from_saved({"task": "fetchpush"}).env.obs_norm_decay   # saved before the field existed
         0.9999
         """
-        return cls(**{**SAVED_DEFAULTS, **saved})
+        return cls.from_flat(**{**SAVED_DEFAULTS, **saved})
 
+    # ------------------------------------------------------------------ checks
     def __post_init__(self) -> None:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ``ValueError`` with a one-line message for out-of-range values."""
-        if self.bootstrap_success not in SUCCESS_BOOTSTRAP_MODES:
-            raise InputError(f"bootstrap_success must be false, true or positive, got {self.bootstrap_success!r}")
-        if self.bootstrap_success_until < 0:
-            raise InputError(f"bootstrap_success_until must be >= 0 frames, got {self.bootstrap_success_until}")
-        if not math.isfinite(self.bias):
-            raise InputError(f"bias must be finite, got {self.bias}")
-        if not 0.0 < self.demo_fraction <= 1.0:
-            raise InputError(f"demo_fraction must be in (0, 1], got {self.demo_fraction}")
-        if not (math.isfinite(self.init_noise) and self.init_noise >= 0.0):
-            raise InputError(f"init_noise must be finite and >= 0, got {self.init_noise}")
-        if not 0.0 <= self.tau_min <= 1.0:
-            raise InputError(f"tau_min must be in [0, 1], got {self.tau_min}")
-        if not (math.isfinite(self.explore_support_margin) and self.explore_support_margin >= 0.0):
+        """Raise :class:`~edail_trl.errors.InputError` with a one-line message for out-of-range values."""
+        v = self.flat()
+        if v["bootstrap_success"] not in SUCCESS_BOOTSTRAP_MODES:
+            raise InputError(f"bootstrap_success must be false, true or positive, got {v['bootstrap_success']!r}")
+        if v["bootstrap_success_until"] < 0:
+            raise InputError(f"bootstrap_success_until must be >= 0 frames, got {v['bootstrap_success_until']}")
+        if not math.isfinite(v["bias"]):
+            raise InputError(f"bias must be finite, got {v['bias']}")
+        if not 0.0 < v["demo_fraction"] <= 1.0:
+            raise InputError(f"demo_fraction must be in (0, 1], got {v['demo_fraction']}")
+        if not (math.isfinite(v["init_noise"]) and v["init_noise"] >= 0.0):
+            raise InputError(f"init_noise must be finite and >= 0, got {v['init_noise']}")
+        if not 0.0 <= v["tau_min"] <= 1.0:
+            raise InputError(f"tau_min must be in [0, 1], got {v['tau_min']}")
+        if not (math.isfinite(v["explore_support_margin"]) and v["explore_support_margin"] >= 0.0):
             raise InputError(f"explore_support_margin must be finite and >= 0 (0: off), got "
-                             f"{self.explore_support_margin}")
+                             f"{v['explore_support_margin']}")
         for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
                      "disc_batch_size", "disc_epochs", "disc_num_samples", "reward_draws", "disc_min_steps",
                      "explore_capacity", "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads",
-                     "bc_steps", "bc_batch_size"):
-            if getattr(self, name) <= 0:
-                raise InputError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.frames_per_batch % self.num_envs:
-            raise InputError(f"frames_per_batch ({self.frames_per_batch}) must be a multiple of "
-                             f"num_envs ({self.num_envs})")
-        if not 0.0 < self.obs_norm_decay <= 1.0:
-            raise InputError(f"obs_norm_decay must be in (0, 1], got {self.obs_norm_decay}")
-        if not (math.isfinite(self.obs_clip) and self.obs_clip >= 0.0):
-            raise InputError(f"obs_clip must be finite and >= 0 (0: no clip), got {self.obs_clip}")
-        if self.stop_at_frames < 0:
-            raise InputError(f"stop_at_frames must be >= 0 (0: off), got {self.stop_at_frames}")
-        if self.collector_workers <= 0:
-            raise InputError(f"collector_workers must be positive, got {self.collector_workers}")
-        if self.collector == "multisync" and (self.num_envs % self.collector_workers
-                                              or self.num_envs // self.collector_workers < 2):
-            raise InputError(f"collector 'multisync' splits num_envs ({self.num_envs}) over collector_workers "
-                             f"({self.collector_workers}): it must be a multiple with at least 2 envs per worker")
-        for f in fields(self):
-            choices = f.metadata.get("choices")
-            if choices and getattr(self, f.name) not in choices:
-                raise InputError(f"{f.name} must be one of {', '.join(choices)}; got {getattr(self, f.name)!r}")
+                     "bc_steps", "bc_batch_size", "collector_workers"):
+            if v[name] <= 0:
+                raise InputError(f"{name} must be positive, got {v[name]}")
+        if v["frames_per_batch"] % v["num_envs"]:
+            raise InputError(f"frames_per_batch ({v['frames_per_batch']}) must be a multiple of "
+                             f"num_envs ({v['num_envs']})")
+        if not 0.0 < v["obs_norm_decay"] <= 1.0:
+            raise InputError(f"obs_norm_decay must be in (0, 1], got {v['obs_norm_decay']}")
+        if not (math.isfinite(v["obs_clip"]) and v["obs_clip"] >= 0.0):
+            raise InputError(f"obs_clip must be finite and >= 0 (0: no clip), got {v['obs_clip']}")
+        if v["stop_at_frames"] < 0:
+            raise InputError(f"stop_at_frames must be >= 0 (0: off), got {v['stop_at_frames']}")
+        if v["collector"] == "multisync" and (v["num_envs"] % v["collector_workers"]
+                                              or v["num_envs"] // v["collector_workers"] < 2):
+            raise InputError(f"collector 'multisync' splits num_envs ({v['num_envs']}) over collector_workers "
+                             f"({v['collector_workers']}): it must be a multiple with at least 2 envs per worker")
+        for name, choices in CHOICES.items():
+            if v[name] not in choices:
+                raise InputError(f"{name} must be one of {', '.join(choices)}; got {v[name]!r}")
 
     @property
     def name(self) -> str:
-        return self.run_name or f"{self.method}_{self.task}_{self.demo_fraction:g}_s{self.seed}"
+        return self.run.run_name or f"{self.method}_{self.task}_{self.demo_fraction:g}_s{self.seed}"
 
+
+def _flat_fields() -> tuple[dict[str, tuple[str | None, str]], dict[str, tuple[Any, ...]]]:
+    """``{flat name: (group or None, attribute)}`` in declaration order, and the choices of Literal fields."""
+    out: dict[str, tuple[str | None, str]] = {}
+    choices: dict[str, tuple[Any, ...]] = {}
+    for group, kind in [(None, Config), *_GROUPS.items()]:
+        hints = get_type_hints(kind, include_extras=True)
+        for f in fields(kind):
+            if f.name in _GROUPS and kind is Config:
+                continue
+            flat = next(m.name for m in get_args(hints[f.name])[1:] if isinstance(m, tyro.conf._confstruct._ArgConfig))
+            flat = flat.replace("-", "_")
+            out[flat] = (group, f.name)
+            base = get_args(hints[f.name])[0]
+            if get_origin(base) is Literal:
+                choices[flat] = get_args(base)
+    return out, choices
+
+
+FLAT_FIELDS, CHOICES = _flat_fields()
 
 # Defaults that changed after runs were saved without the field: the value those runs used.
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0,  # EMA, no clip
                                    "reset_at_checkpoint": True, "explore_sampling": "with_replacement",
                                    "explore_gate": "batch"}
 
-# Presets are override dicts applied on top of a recipe's config.
+# Presets are override dicts (flat names) applied on top of a recipe's config.
 PRESETS: dict[str, dict[str, Any]] = {
     # One iteration of every phase, in well under a minute on 2 CPU cores.
     "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
@@ -242,10 +382,10 @@ PRESETS: dict[str, dict[str, Any]] = {
                       disc_min_steps=1, disc_num_samples=1, reward_draws=1, negatives="all",
                       explore_sampling="without_replacement", explore_gate="reference", bootstrap_success=False,
                       explore_admissible=False, explore_support_margin=0.0),
-    # The best FetchPush configuration before the loop followed the reference: the earlier defaults (8 envs x
-    # 512 steps, resets at checkpoints, shared draws, >= 4 disc steps, GAE bootstrapping at the time limit,
-    # exploratory batches with replacement once the buffer holds one batch) plus a lower PPO lr and successes
-    # bootstrapped from max(V, 0) (docs/results.md, "FetchPush 1 %").
+    # The best FetchPush configuration before the loop followed the reference: 8 envs x 512 steps, resets at
+    # checkpoints, shared draws, >= 4 disc steps, GAE bootstrapping at the time limit, exploratory batches
+    # with replacement once the buffer holds one batch, a lower PPO lr and successes bootstrapped from
+    # max(V, 0) (docs/results.md, "FetchPush 1 %").
     "tuned": dict(num_envs=8, frames_per_batch=4096, reset_at_checkpoint=True, disc_common_noise=True,
                   disc_min_steps=4, bootstrap_truncation=True, explore_sampling="with_replacement",
                   explore_gate="batch", ppo_lr=3e-5, bootstrap_success="positive"),
@@ -257,40 +397,34 @@ def apply_preset(cfg: Config, preset: str | None) -> Config:
         return cfg
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
-    return dataclasses.replace(cfg, preset=preset, **PRESETS[preset])
+    return cfg.replace(preset=preset, **PRESETS[preset])
 
 
-def parse_args(base: Config, argv: list[str] | None = None) -> Config:
+def _explicit_flags(argv: list[str]) -> set[str]:
+    """The flat names given on the command line (``--bias 0.4`` or ``--bias=0.4``)."""
+    return {tok[2:].split("=")[0].replace("-", "_") for tok in argv if tok.startswith("--")} & set(FLAT_FIELDS)
+
+
+def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = None) -> Config:
     """Override ``base`` from the command line: ``--preset smoke --seed 3 --total-frames 2e6``.
 
     Precedence: recipe defaults < preset < explicit flags. With ``--resume`` the checkpoint's own config
-    (which already holds its preset) replaces the first two; explicit flags still override.
+    (which already holds its preset) replaces the first two; explicit flags still override. The parser is
+    generated from :class:`Config` by ``tyro``; ``--help`` lists the flags by group.
     """
-    hints = get_type_hints(Config)
-    parser = argparse.ArgumentParser(description=f"EDAIL recipe for task {base.task!r}")
-    for f in fields(Config):
-        kind = hints[f.name]
-        conv: Any = str
-        if "parse" in f.metadata:  # a field with its own syntax (e.g. a boolean or a named mode)
-            conv = f.metadata["parse"]
-        elif kind is bool:
-            conv = _parse_bool
-        elif kind is int:
-            conv = lambda s: int(float(s))  # noqa: E731  accepts 2e6
-        elif kind is float:
-            conv = float
-        text = f"{f.metadata.get('help', '')} (default: {getattr(base, f.name)})"
-        # argparse %-formats help strings; notes such as "1 % Push" must not reach it raw.
-        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=conv, default=None,
-                            choices=f.metadata.get("choices"), help=text.replace("%", "%%"))
-    args = vars(parser.parse_args(argv))
-    preset = args.pop("preset")
-    if args["resume"]:  # continue the checkpointed run with its own configuration (its preset included)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--preset", default=None)
+    first.add_argument("--resume", default=None)
+    known, _ = first.parse_known_args(argv)
+    if known.resume and not any(a in ("-h", "--help") for a in argv):
         from .run_io import load_checkpoint
         # a stop point belongs to the invocation that set it, not to the run
-        cfg = dataclasses.replace(Config.from_saved(load_checkpoint(args["resume"])["config"]), stop_at_frames=0)
+        cfg = Config.from_saved(load_checkpoint(known.resume)["config"]).replace(stop_at_frames=0)
     else:
-        cfg = apply_preset(base, preset)
-    overrides = {k: v for k, v in args.items() if v is not None}
-    check_method_overrides(overrides.get("method", cfg.method), overrides)
-    return dataclasses.replace(cfg, **overrides)
+        cfg = apply_preset(base, known.preset)
+    cfg = tyro.cli(Config, default=cfg, args=argv, prog=prog or Path(sys.argv[0]).name,
+                   description=f"EDAIL recipe for task {base.task!r}", config=(tyro.conf.FlagConversionOff,))
+    flat = cfg.flat()
+    check_method_overrides(cfg.method, {k: flat[k] for k in _explicit_flags(argv)})
+    return cfg

@@ -13,7 +13,6 @@ One iteration, top to bottom:
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 import signal
@@ -76,14 +75,14 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase) -> dict[st
 
 def bootstraps_success(cfg: Config, frames: int) -> bool | str:
     """How the PPO update of the batch that brings the run to ``frames`` treats successes
-    (``PPOUpdater.bootstrap_success``): ``cfg.bootstrap_success`` until ``cfg.bootstrap_success_until`` frames
-    (0: for the whole run), ``False`` from then on.
+    (``PPOUpdater.bootstrap_success``): ``cfg.research.bootstrap_success`` until
+    ``cfg.research.bootstrap_success_until`` frames (0: for the whole run), ``False`` from then on.
 
-    >>> bootstraps_success(Config(bootstrap_success=True, bootstrap_success_until=8192), 8192)
+    >>> bootstraps_success(Config.from_flat(bootstrap_success=True, bootstrap_success_until=8192), 8192)
     False
     """
-    until = cfg.bootstrap_success_until
-    return False if until and frames >= until else cfg.bootstrap_success
+    until = cfg.research.bootstrap_success_until
+    return False if until and frames >= until else cfg.research.bootstrap_success
 
 
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
@@ -93,14 +92,14 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     ``time/ppo_s``). Shared by :func:`train` and ``benchmarks/throughput.py``."""
     t1 = time.perf_counter()
     # 2-3. discriminator update, tau; expert pairs normalised with the live statistics, as the agent's are
-    expert = normalize_observation(expert.select(OBS, ACT), vecnorm, clip=cfg.obs_clip or None)
+    expert = normalize_observation(expert.select(OBS, ACT), vecnorm, clip=cfg.env.obs_clip or None)
     update = comps.trainer.update(expert, batch.reshape(-1).select(OBS, ACT))
     metrics = {f"disc/{k}": v for k, v in update.items()}
     t2 = time.perf_counter()
     # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
     with torch.no_grad():
         comps.disc(batch)
-        if cfg.exploratory:
+        if cfg.edail.exploratory:
             if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
                 comps.split.update_support(expert[OBS])
             if comps.admissible is not None:  # the task's rule reads raw observations
@@ -127,7 +126,7 @@ def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm
     eval_env.set_seed(cfg.seed + 10_000 + frames)
     with torch.random.fork_rng():
         torch.manual_seed(cfg.seed + frames)
-        result = evaluate(actor, eval_env, deterministic=cfg.eval_deterministic)
+        result = evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic)
     return {f"eval/{k}": v for k, v in result.items()}
 
 
@@ -135,14 +134,14 @@ def train(cfg: Config) -> dict[str, float]:
     """Train with ``cfg``; returns the last evaluation's metrics."""
     cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
     method = METHODS[cfg.method]
-    run_dir = Path(cfg.output_dir) / cfg.name
+    run_dir = Path(cfg.run.output_dir) / cfg.name
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    (run_dir / "config.json").write_text(json.dumps(cfg.flat(), indent=1))
+    ckpt = load_checkpoint(cfg.run.resume) if cfg.run.resume else None
 
     # --- seeding ---------------------------------------------------------------------------------------
     torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(cfg.run.threads)
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
@@ -153,8 +152,8 @@ def train(cfg: Config) -> dict[str, float]:
     demos_all = load_demos(cfg.demos or cfg.task)
     validate_demos(demos_all, train_env, source=str(demo_path(cfg.demos or cfg.task)))
     expert = expert_pairs(cfg, demos_all)
-    if expert.batch_size[0] < cfg.disc_batch_size:
-        print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc_batch_size}: "
+    if expert.batch_size[0] < cfg.disc.batch_size:
+        print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc.batch_size}: "
               "expert batches are drawn with replacement")
     if method.trainer == "bc":  # supervised only: the training envs were needed just to validate the demos
         train_env.close()
@@ -176,22 +175,22 @@ def train(cfg: Config) -> dict[str, float]:
     # Env states are not checkpointed: a resumed run starts fresh episodes, seeded from the checkpoint
     # boundary. With reset_at_checkpoint the uninterrupted run does the same at every boundary, so that a
     # resumed run collects exactly what it collects (docs/recipes.md); the reference never resets.
-    boundary = frames // cfg.checkpoint_interval if cfg.checkpoint_interval else 0
+    boundary = frames // cfg.run.checkpoint_interval if cfg.run.checkpoint_interval else 0
     reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=False)
     if ckpt is not None:
         torch.set_rng_state(ckpt["rng"])
 
-    logger = make_logger(cfg.logger, run_dir, cfg.name, cfg.wandb_project, dataclasses.asdict(cfg))
+    logger = make_logger(cfg.run.logger, run_dir, cfg.name, cfg.run.wandb_project, cfg.flat())
     record = MetricsRecord(run_dir / "metrics.jsonl", resume_frames=frames if ckpt else None)
     bar = _progress(cfg, frames)
     last_eval: dict[str, float] = {}
     last_eval_frames = -1
-    next_eval = (frames // cfg.eval_interval + 1) * cfg.eval_interval if cfg.eval_interval else None
+    next_eval = (frames // cfg.run.eval_interval + 1) * cfg.run.eval_interval if cfg.run.eval_interval else None
 
     def checkpoint(path: Path) -> None:
         state = {key: obj.state_dict() for key, obj in stateful.items()}
         state.update(vecnorm=vecnorm.state_dict(), frames=frames, iteration=iteration,
-                     rng=torch.get_rng_state(), config=dataclasses.asdict(cfg))
+                     rng=torch.get_rng_state(), config=cfg.flat())
         save_checkpoint(path, state)
 
     def stop_nonfinite(what: str) -> None:
@@ -205,7 +204,7 @@ def train(cfg: Config) -> dict[str, float]:
     stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
 
     def stopping() -> bool:  # asked to stop, or at the --stop-at-frames point
-        return stop.requested or bool(cfg.stop_at_frames and frames >= cfg.stop_at_frames)
+        return stop.requested or bool(cfg.run.stop_at_frames and frames >= cfg.run.stop_at_frames)
 
     try:
         collector_iter = iter(collector)
@@ -230,24 +229,24 @@ def train(cfg: Config) -> dict[str, float]:
             metrics.update(episode_stats(batch))
             metrics.update({"disc/buffer_size": float(len(split)),
                             "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
-                            if cfg.exploratory else 0.0,
+                            if cfg.edail.exploratory else 0.0,
                             "disc/d_batch": d.mean().item(),
                             **({"disc/inadmissible_fraction": 1.0 - batch[ADMISSIBLE].float().mean().item()}
-                               if cfg.exploratory and cfg.explore_admissible else {}),
+                               if cfg.edail.exploratory and cfg.research.explore_admissible else {}),
                             "reward/mean": batch["next", "reward"].mean().item(),
                             "reward/std": batch["next", "reward"].std().item(),
                             "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
             if next_eval is not None and frames >= next_eval:
                 last_eval, last_eval_frames = run_eval(), frames
                 metrics.update(last_eval)
-                next_eval += cfg.eval_interval
+                next_eval += cfg.run.eval_interval
             log_metrics(logger, record, metrics, frames)
-            if cfg.checkpoint_interval and frames // cfg.checkpoint_interval > boundary:
-                boundary = frames // cfg.checkpoint_interval
+            if cfg.run.checkpoint_interval and frames // cfg.run.checkpoint_interval > boundary:
+                boundary = frames // cfg.run.checkpoint_interval
                 checkpoint(run_dir / "checkpoint.pt")
-                if cfg.keep_checkpoints:
+                if cfg.run.keep_checkpoints:
                     checkpoint(run_dir / f"checkpoint_{frames}.pt")
-                if cfg.reset_at_checkpoint:
+                if cfg.research.reset_at_checkpoint:
                     reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
             _advance(bar, batch.numel(), metrics, last_eval)
         if stopping() and frames < cfg.total_frames:
@@ -294,7 +293,7 @@ class GracefulStop:
 
 
 def _progress(cfg: Config, frames: int) -> Any:
-    if not cfg.progress:
+    if not cfg.run.progress:
         return None
     from tqdm.auto import tqdm
     return tqdm(total=cfg.total_frames, initial=frames, unit="frame", dynamic_ncols=True, desc=cfg.name)

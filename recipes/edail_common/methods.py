@@ -5,14 +5,9 @@ which reward map, the bias, the negatives and the trainer. The loop reads the sp
 method's name. :func:`apply_method` writes the spec's forced values into the config (so ``config.json`` records
 what actually ran) and :func:`build_discriminator` builds the discriminator.
 
-    >>> from dataclasses import dataclass
-    >>> @dataclass
-    ... class Cfg:  # the fields of edail_common.config.Config that the methods read
-    ...     method: str = "drail"; bias: float = 0.4; exploratory: bool = True; negatives: str = "below_tau"
-    ...     disc_hidden: int = 64; disc_depth: int = 3; disc_num_samples: int = 1; disc_antithetic: bool = False
-    ...     disc_common_noise: bool = False
-    >>> cfg = apply_method(Cfg())
-    >>> cfg.bias, cfg.exploratory, cfg.negatives
+    >>> from edail_common.config import Config
+    >>> cfg = apply_method(Config.from_flat(method="drail", bias=0.4, negatives="below_tau", disc_hidden=64))
+    >>> cfg.edail.bias, cfg.edail.exploratory, cfg.edail.negatives
     (0.0, False, 'all')
     >>> type(build_discriminator(METHODS[cfg.method], cfg, 6, 2)).__name__
     'DiffusionDiscriminator'
@@ -21,7 +16,6 @@ what actually ran) and :func:`build_discriminator` builds the discriminator.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -120,14 +114,15 @@ def apply_method(cfg: Any) -> Any:
         forced["bias"] = spec.bias
     if spec.negatives is not None:
         forced["negatives"] = spec.negatives
-    return dataclasses.replace(cfg, **forced)
+    return cfg.replace(**forced)
 
 
 def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) -> nn.Module | None:
     """The discriminator of ``spec`` (None for BC) from the config ``cfg``.
 
-    * ``"diffusion"``: ``DiffusionDiscriminator(hidden=cfg.disc_hidden, depth=cfg.disc_depth,
-      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic, common_noise=cfg.disc_common_noise)``
+    * ``"diffusion"``: ``DiffusionDiscriminator(hidden=cfg.disc.hidden, depth=cfg.disc.depth,
+      num_samples=cfg.disc.num_samples, antithetic=cfg.research.disc_antithetic,
+      common_noise=cfg.research.disc_common_noise)``
       (Table I widths);
     * ``"diffail"``: ``DiffAILDiscriminator`` with DiffAIL's own width and depth and ``T = 10``
       (:data:`DIFFAIL_HIDDEN`, :data:`DIFFAIL_DEPTH`), ``num_samples`` and ``antithetic`` from the config;
@@ -138,13 +133,13 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
     if kind is None:
         return None
     if kind == "diffusion":
-        return DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc_hidden, depth=cfg.disc_depth,
-                                      num_samples=cfg.disc_num_samples, antithetic=cfg.disc_antithetic,
-                                      common_noise=cfg.disc_common_noise)
+        return DiffusionDiscriminator(obs_dim, act_dim, hidden=cfg.disc.hidden, depth=cfg.disc.depth,
+                                      num_samples=cfg.disc.num_samples, antithetic=cfg.research.disc_antithetic,
+                                      common_noise=cfg.research.disc_common_noise)
     if kind == "diffail":
         return DiffAILDiscriminator(obs_dim, act_dim, hidden=DIFFAIL_HIDDEN, depth=DIFFAIL_DEPTH,
-                                    num_timesteps=DIFFAIL_TIMESTEPS, num_samples=cfg.disc_num_samples,
-                                    antithetic=cfg.disc_antithetic)
+                                    num_timesteps=DIFFAIL_TIMESTEPS, num_samples=cfg.disc.num_samples,
+                                    antithetic=cfg.research.disc_antithetic)
     if kind == "mlp":
         return MLPLogitDiscriminator(obs_dim, act_dim, hidden=GAIL_HIDDEN, depth=GAIL_DEPTH)
     raise ValueError(f"unknown discriminator kind {kind!r}")

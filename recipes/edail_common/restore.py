@@ -48,7 +48,7 @@ class RestoredRun:
     @functools.cached_property
     def vecnorm(self) -> StableVecNorm:
         """The run's observation normaliser with its checkpointed statistics, frozen."""
-        vecnorm = StableVecNorm(in_keys=[OBS], decay=self.cfg.obs_norm_decay, reduce_batch_dims=True)
+        vecnorm = StableVecNorm(in_keys=[OBS], decay=self.cfg.env.obs_norm_decay, reduce_batch_dims=True)
         with warnings.catch_warnings():  # a standalone normaliser in one process: its "not shared" warning is moot
             warnings.filterwarnings("ignore", category=UserWarning, message="VecNorm wasn't initialized")
             vecnorm.load_state_dict(self.ckpt["vecnorm"])
@@ -57,7 +57,7 @@ class RestoredRun:
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         """Raw observations as the run's policy and D saw them: its statistics, then its ``obs_clip``."""
         td = TensorDict({OBS: obs}, batch_size=obs.shape[:-1])
-        return normalize_observation(td, self.vecnorm, clip=self.cfg.obs_clip or None)[OBS]
+        return normalize_observation(td, self.vecnorm, clip=self.cfg.env.obs_clip or None)[OBS]
 
     def denormalise(self, z: torch.Tensor) -> torch.Tensor:
         """Normalised observations back to raw ones (an entry clipped at ``obs_clip`` comes back at the clip's
@@ -83,7 +83,7 @@ class RestoredRun:
     def split(self) -> ExploratorySplit:
         """The run's exploratory split with its checkpointed state: ``tau``, the buffer (and the support box of
         a gated run)."""
-        split = ExploratorySplit(capacity=self.cfg.explore_capacity)
+        split = ExploratorySplit(capacity=self.cfg.edail.capacity)
         split.load_state_dict(self.ckpt["split"])
         return split
 
@@ -127,14 +127,14 @@ def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
     checkpoint's statistics (or ``stats``, another normaliser state), and the checkpoint's actor. The caller
     closes the env."""
     cfg = Config.from_saved(ckpt["config"])
-    env = make_train_env(cfg.task, num_envs, seed, cfg.init_noise, obs_norm_decay=cfg.obs_norm_decay,
-                         obs_clip=cfg.obs_clip)
+    env = make_train_env(cfg.task, num_envs, seed, cfg.env.init_noise, obs_norm_decay=cfg.env.obs_norm_decay,
+                         obs_clip=cfg.env.obs_clip)
     try:
         vecnorm = env_vecnorm(env)
         load_vecnorm_state(vecnorm, ckpt["vecnorm"] if stats is None else stats)
         vecnorm.freeze()
         actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
-                                     hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                     hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                      action_spec=env.action_spec)
         actor.load_state_dict(ckpt["actor"])
     except BaseException:

@@ -111,7 +111,7 @@ def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
                          "a BC run's final.pt has no observation normaliser of the env")
     run = restore_run(ckpt)
     cfg = run.cfg
-    norm = FrozenObservationNorm.from_vecnorm(run.vecnorm, "observation", clip=cfg.obs_clip or None)
-    save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo_hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
-                demo_fraction=cfg.demo_fraction, init_noise=cfg.init_noise, frames=run.frames, run_name=cfg.name)
+    norm = FrozenObservationNorm.from_vecnorm(run.vecnorm, "observation", clip=cfg.env.obs_clip or None)
+    save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo.hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
+                demo_fraction=cfg.demo_fraction, init_noise=cfg.env.init_noise, frames=run.frames, run_name=cfg.name)
     return Path(path)

@@ -18,7 +18,6 @@ It writes ``<output-dir>/<run-name>/metrics.jsonl`` with the recipe's ``train/``
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import json
 import time
@@ -53,21 +52,21 @@ def recipe_config(task: str) -> Config:
 
 
 def run(cfg: Config, kind: str) -> dict[str, float]:
-    run_dir = Path(cfg.output_dir) / cfg.name
+    run_dir = Path(cfg.run.output_dir) / cfg.name
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps({**dataclasses.asdict(cfg), "oracle_reward": kind}, indent=1))
+    (run_dir / "config.json").write_text(json.dumps({**cfg.flat(), "oracle_reward": kind}, indent=1))
     torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(cfg.run.threads)
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
     actor, critic = make_actor_critic(train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1],
-                                      hidden=cfg.ppo_hidden, log_std_init=cfg.log_std_init,
+                                      hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                       action_spec=train_env.action_spec)
     ppo = build_ppo(cfg, actor, critic)
-    scaler = DiscountedReturnNormalizer(gamma=cfg.gamma) if cfg.reward_norm else None  # the main loop's
+    scaler = DiscountedReturnNormalizer(gamma=cfg.ppo.gamma) if cfg.edail.reward_norm else None  # the main loop's
     collector = make_collector(cfg, train_env, actor, vecnorm)
     reseed_collector(cfg, collector, cfg.seed, running=False)
     record = MetricsRecord(run_dir / "metrics.jsonl")
-    frames, next_eval, last = 0, cfg.eval_interval, {}
+    frames, next_eval, last = 0, cfg.run.eval_interval, {}
     tick = time.perf_counter()
     try:
         for batch in collector:
@@ -81,10 +80,10 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
             now = time.perf_counter()
             metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t0,
                                                      "time/fps": batch.numel() / (now - tick)})
-            if (cfg.eval_interval and frames >= next_eval) or frames >= cfg.total_frames:
+            if (cfg.run.eval_interval and frames >= next_eval) or frames >= cfg.total_frames:
                 last = evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
                 metrics.update(last)
-                next_eval += cfg.eval_interval
+                next_eval += cfg.run.eval_interval
             log_metrics(None, record, metrics, frames)
             if frames >= cfg.total_frames:
                 break
@@ -102,8 +101,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--reward", choices=REWARDS, default="success")
     args, rest = p.parse_known_args(argv)
     cfg = parse_args(recipe_config(args.task), rest)
-    if cfg.run_name is None:
-        cfg = dataclasses.replace(cfg, run_name=f"ppo_{args.reward}_{cfg.task}_s{cfg.seed}")
+    if cfg.run.run_name is None:
+        cfg = cfg.replace(run_name=f"ppo_{args.reward}_{cfg.task}_s{cfg.seed}")
     return run(cfg, args.reward)
 
 

@@ -36,7 +36,7 @@ def success_values(path: str | Path, episodes: int = 200, *, seed: int = 20_000)
     env, actor = frozen_policy_env(ckpt, episodes, seed)
     try:
         _, critic = make_actor_critic(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1],
-                                      hidden=cfg.ppo_hidden, action_spec=env.action_spec)
+                                      hidden=cfg.ppo.hidden, action_spec=env.action_spec)
         critic.load_state_dict(ckpt["critic"])
         at_success, visited = [], []
         finished = torch.zeros(episodes, dtype=torch.bool)

@@ -49,7 +49,7 @@ def probe(ckpt: str | Path | dict, envs: int, margins: list[float], seed: int = 
     expert = run.normalise(run.expert()["observation"])
     obs, act = run.agent_pairs(envs, 60, seed + 321)
     disc = run.discriminator(obs.shape[-1], act.shape[-1])
-    tau = run.split.tau if "split" in run.ckpt else cfg.tau_min
+    tau = run.split.tau if "split" in run.ckpt else cfg.edail.tau_min
     candidate = torch.sigmoid(draw_logits(disc, obs, act, 1)[0]) >= tau
     excess = support_excess(obs, expert)
     largest = excess.amax(-1)

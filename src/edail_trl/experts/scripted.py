@@ -2,7 +2,7 @@
 
 - :class:`PhasedPushExpert`: behaviour port of goal_prox's open-loop FetchPush demo generator
   (``goal_prox/envs/fetch/fetch_push_dems.py``), the generator of the paper's FetchPush data.
-- :class:`ClosedLoopPushExpert`: a smooth closed-loop FetchPush controller (shared notes §1) that also
+- :class:`ClosedLoopPushExpert`: a smooth closed-loop FetchPush controller that also
   handles ``FetchPush-v4``'s goals in every direction.
 - :class:`MazeExpert`: BFS waypoints through the maze grid + PD control (D4RL gains).
 
