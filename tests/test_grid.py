@@ -112,12 +112,25 @@ FAKE_RECIPE = textwrap.dedent('''
         signal.signal(signal.SIGTERM, stop)  # before "start" is traced: the tests signal once they see it
     trace = Path(a.output_dir) / "trace.txt"
     with trace.open("a") as fh:
-        fh.write(f"start {a.run_name} {time.time()}\\n")
+        fh.write(f"start {a.run_name}\\n")
     print("hello from", a.run_name, "resume" if a.resume else "fresh", flush=True)
     if a.method in ("early", "slow"):
         time.sleep(60 if a.method == "slow" else 0.1)
         stop()
-    time.sleep(0.4)
+    # concurrency, observed without clocks: each run marks itself live and records how many runs it sees
+    # live; it waits (for at most 20 s, the lone last run) until it has seen a second one
+    live = Path(a.output_dir) / "live"
+    live.mkdir(exist_ok=True)
+    (live / a.run_name).write_text("x")
+    seen = 0
+    for _ in range(200):
+        seen = max(seen, len(list(live.iterdir())))
+        if seen >= 2:
+            break
+        time.sleep(0.1)
+    with trace.open("a") as fh:
+        fh.write(f"saw {a.run_name} {seen}\\n")
+    (live / a.run_name).unlink()
     if a.method == "bad":
         print("boom", file=sys.stderr)
         sys.exit(3)
@@ -125,8 +138,6 @@ FAKE_RECIPE = textwrap.dedent('''
                                                      demo_fraction=float(a.demo_fraction))))
     (run / "metrics.jsonl").write_text(json.dumps({"frames": int(a.total_frames), "eval/success_rate": 1.0}) + "\\n")
     (run / "final.pt").write_text("x")
-    with trace.open("a") as fh:
-        fh.write(f"end {a.run_name} {time.time()}\\n")
 ''')
 
 
@@ -189,14 +200,9 @@ def test_grid_runs_in_parallel_skips_resumes_and_survives_a_failure(tmp_path, fa
     log = (out / "good_maze2d_0.01_s1" / "log.txt").read_text()
     assert "resume: " in log and "hello from good_maze2d_0.01_s1 resume" in log
     assert "hello from good_maze2d_0.01_s0 fresh" in (out / "good_maze2d_0.01_s0" / "log.txt").read_text()
-    # at most --jobs runs at a time, and they did overlap
-    events = sorted((float(t), kind) for kind, _, t in (line.split() for line in (out / "trace.txt").read_text()
-                                                        .splitlines()))
-    live, peak = 0, 0
-    for _, kind in events:
-        live += 1 if kind == "start" else -1
-        peak = max(peak, live)
-    assert peak == 2
+    # at most --jobs runs at a time, and they did overlap (the runs' own counts of live runs, no clocks)
+    seen = [int(line.split()[2]) for line in (out / "trace.txt").read_text().splitlines() if line.startswith("saw")]
+    assert len(seen) == 4 and max(seen) == 2
     # second call: the finished runs are skipped, the failed ones tried again
     assert grid.main(args) == 1
     text = capsys.readouterr().out
@@ -216,13 +222,15 @@ def test_a_run_that_stops_early_is_incomplete_and_resumed_next_time(tmp_path, fa
 def test_ctrl_c_asks_every_running_run_to_checkpoint_once(tmp_path, fake_recipe):
     """SIGINT to the grid: each child gets one SIGTERM (the loop's graceful stop) and checkpoints."""
     out = tmp_path / "grid"
-    cmd = [sys.executable, str(ROOT / "recipes" / "grid.py"), "--tasks", "maze2d", "--methods", "slow",
-           "--seeds", "0", "1", "2", "--jobs", "2", "--total-frames", "100", "--output-dir", str(out),
-           "--recipe-cmd", fake_recipe]
+    argv = [str(ROOT / "recipes" / "grid.py"), "--tasks", "maze2d", "--methods", "slow", "--seeds", "0", "1", "2",
+            "--jobs", "2", "--total-frames", "100", "--output-dir", str(out), "--recipe-cmd", fake_recipe]
     # A shell's background job (`make test &`, nohup) inherits SIGINT as *ignored*, and Python then never
-    # installs its KeyboardInterrupt handler: give the grid the default disposition, as a terminal would.
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # installs its KeyboardInterrupt handler: the grid gets Python's own handler back first, as in a terminal
+    # (in the child itself, not with preexec_fn between fork and exec of this multi-threaded process).
+    start = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+             f"sys.argv = {argv!r}; runpy.run_path(sys.argv[0], run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", start], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
     trace = out / "trace.txt"
     deadline = time.monotonic() + 60
     while not (trace.exists() and trace.read_text().count("start") == 2):

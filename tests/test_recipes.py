@@ -79,13 +79,49 @@ def test_resume_continues_exactly(tmp_path: Path) -> None:
     resumed = strip_timing(rows(tmp_path / "resumed" / full.name))
     after = [r for r in reference if r["frames"] > 1024]
     assert [r for r in resumed if r["frames"] > 1024] == after and after
+    # the final state, not only the metrics: every network, optimiser, buffer, statistic and the RNG
+    final_full = load_state(tmp_path / "full" / full.name / "final.pt")
+    final_resumed = load_state(tmp_path / "resumed" / full.name / "final.pt")
+    assert {"actor", "critic", "disc", "disc_optim", "ppo", "split", "reward", "vecnorm", "rng"} <= set(final_full)
+    assert_same_state(final_resumed, final_full)
 
 
-def test_same_seed_same_metrics(tmp_path: Path) -> None:
-    a, b = smoke(tmp_path / "a"), smoke(tmp_path / "b")
-    train(a)
-    train(b)
+def load_state(path: Path) -> dict:
+    import torch
+    state = torch.load(path, weights_only=False)
+    state.pop("config")  # holds the output directory and the resume path
+    return state
+
+
+def assert_same_state(a, b, where: str = "") -> None:
+    """Exact equality of two nested checkpoint states (tensors with torch.equal, the rest with ==)."""
+    import torch
+    if isinstance(a, dict):
+        assert set(a) == set(b), (where, set(a) ^ set(b))
+        for key in a:
+            assert_same_state(a[key], b[key], f"{where}/{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{where}[{i}]")
+    elif torch.is_tensor(a):
+        assert torch.equal(a, b), where
+    else:
+        assert a == b, where
+
+
+def test_same_seed_same_metrics_and_another_seed_another_run(tmp_path: Path) -> None:
+    a, b, c = smoke(tmp_path / "a"), smoke(tmp_path / "b"), smoke(tmp_path / "c", seed=1)
+    for cfg in (a, b, c):
+        train(cfg)
     assert strip_timing(rows(tmp_path / "a" / a.name)) == strip_timing(rows(tmp_path / "b" / b.name))
+    final = {cfg.run.output_dir: load_state(Path(cfg.run.output_dir) / cfg.name / "final.pt") for cfg in (a, b, c)}
+    assert_same_state(final[a.run.output_dir], final[b.run.output_dir])
+    other = strip_timing(rows(tmp_path / "c" / c.name))
+    assert [r["frames"] for r in other] == [r["frames"] for r in strip_timing(rows(tmp_path / "a" / a.name))]
+    assert other != strip_timing(rows(tmp_path / "a" / a.name))
+    with pytest.raises(AssertionError):
+        assert_same_state(final[c.run.output_dir], final[a.run.output_dir])
 
 
 def test_config_errors_name_the_field() -> None:
@@ -462,7 +498,7 @@ def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
     assert len(updates) == 2 and all("ppo/success_bootstrap_fraction" in row for row in updates)
 
 
-@pytest.mark.parametrize("module", ["config", "loop", "methods"])  # the shared modules that have examples
+@pytest.mark.parametrize("module", ["config", "loop", "methods", "run_io"])  # the shared modules that have examples
 def test_recipe_module_examples_run(module: str) -> None:
     """The docstring examples of the recipes' shared modules run (the library's run in test_nets_diffusion)."""
     import doctest

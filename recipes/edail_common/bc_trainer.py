@@ -16,7 +16,7 @@ from edail_trl.policies import make_actor_critic
 
 from .config import Config
 from .evaluation import evaluate
-from .run_io import MetricsRecord, log_metrics, make_logger, save_checkpoint
+from .run_io import MetricsRecord, close_logger, log_metrics, make_logger, save_checkpoint
 
 
 def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, float]:
@@ -31,7 +31,7 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
     loss_fn = BCLoss(actor, loss_type=cfg.bc.loss)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc.steps)
-    logger = make_logger(cfg.run.logger, run_dir, cfg.name, cfg.run.wandb_project, cfg.flat())
+    logger = make_logger(cfg, run_dir, step_metric="bc/step")
     record = MetricsRecord(run_dir / "metrics.jsonl")
     n = data.batch_size[0]
     result: dict[str, float] = {}
@@ -49,11 +49,10 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
                     result = {f"eval/{k}": v for k, v in
                               evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic).items()}
                 row = {f"bc/{k}": v.item() for k, v in out.items()} | {"bc/step": float(step)} | result
-                log_metrics(logger, record, row, frames=0)
+                log_metrics(logger, record, row, frames=0, step=step)
         save_checkpoint(run_dir / "final.pt", {"actor": actor.state_dict(), "obs_norm": norm.state_dict(),
                                                "config": cfg.flat(), "frames": 0})
     finally:
         eval_env.close()
-        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
-            logger.experiment.finish()
+        close_logger(logger, run_dir)
     return result

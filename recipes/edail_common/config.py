@@ -8,7 +8,7 @@ asymmetric reward), ``ppo``, ``bc`` (the BC baseline), ``run`` (evaluation, logg
 
 Every field also has a *flat name*, unique across groups (``ppo.lr`` is ``ppo_lr``): it is the command-line
 flag (``--ppo-lr 3e-5``), the key of presets and grid overrides, and the key under which runs save their
-config (checkpoints, ``config.json``), so runs saved before the grouping still load.
+config (checkpoints, ``config.json``).
 
     >>> cfg = Config.from_flat(task="maze2d", ppo_lr=3e-5)
     >>> cfg.ppo.lr, cfg.flat()["ppo_lr"], cfg.replace(seed=3).seed
@@ -51,8 +51,8 @@ def _success_mode_from_str(args: list[str]) -> bool | str:
     return "positive" if args[0].lower() == "positive" else _bool_from_str(args)
 
 
-# Command-line syntax kept from before the CLI was generated: booleans as values (``--progress false``), ints
-# in float notation (``--total-frames 2e6``), and the success-bootstrap mode ``false|true|positive``.
+# Command-line syntax: booleans as values (``--progress false``), ints in float notation (``--total-frames
+# 2e6``), and the success-bootstrap mode ``false|true|positive``.
 Bool = Annotated[bool, tyro.constructors.PrimitiveConstructorSpec(
     nargs=1, metavar="{true,false}", instance_from_str=_bool_from_str, is_instance=lambda x: isinstance(x, bool),
     str_from_instance=lambda x: [str(x).lower()])]
@@ -177,6 +177,10 @@ class RunConfig:
     logger: Annotated[Literal["wandb", "csv", "none"], opt("logger", "wandb (offline unless logged in), csv or "
                                                            "none")] = "wandb"
     wandb_project: Annotated[str, opt("wandb_project", "W&B project")] = "edail_trl"
+    wandb_group: Annotated[Optional[str], opt("wandb_group", "names this configuration's overrides in the W&B "
+                                              "group <task>/<method>/<fraction>/<this>, which the runs that "
+                                              "differ only in their seed share (default: the preset, if "
+                                              "any)")] = None
     output_dir: Annotated[str, opt("output_dir", "runs are written to <output_dir>/<run_name>/ (default: "
                                    "$EDAIL_RUNS, else runs/; keep long runs outside a checkout that may be "
                                    "replaced)")] = field(default_factory=lambda: os.environ.get("EDAIL_RUNS", "runs"))
@@ -382,7 +386,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                       disc_min_steps=1, disc_num_samples=1, reward_draws=1, negatives="all",
                       explore_sampling="without_replacement", explore_gate="reference", bootstrap_success=False,
                       explore_admissible=False, explore_support_margin=0.0),
-    # The best FetchPush configuration before the loop followed the reference: 8 envs x 512 steps, resets at
+    # The best FetchPush configuration found with the earlier loop defaults: 8 envs x 512 steps, resets at
     # checkpoints, shared draws, >= 4 disc steps, GAE bootstrapping at the time limit, exploratory batches
     # with replacement once the buffer holds one batch, a lower PPO lr and successes bootstrapped from
     # max(V, 0) (docs/results.md, "FetchPush 1 %").

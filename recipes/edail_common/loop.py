@@ -34,7 +34,8 @@ from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_com
 from .config import Config
 from .evaluation import evaluate
 from .methods import METHODS, apply_method
-from .run_io import MetricsRecord, export_policy, load_checkpoint, log_metrics, make_logger, save_checkpoint
+from .run_io import (MetricsRecord, close_logger, export_policy, load_checkpoint, log_metrics, make_logger,
+                     save_checkpoint)
 
 
 def episode_stats(batch: TensorDictBase) -> dict[str, float]:
@@ -180,7 +181,7 @@ def train(cfg: Config) -> dict[str, float]:
     if ckpt is not None:
         torch.set_rng_state(ckpt["rng"])
 
-    logger = make_logger(cfg.run.logger, run_dir, cfg.name, cfg.run.wandb_project, cfg.flat())
+    logger = make_logger(cfg, run_dir)
     record = MetricsRecord(run_dir / "metrics.jsonl", resume_frames=frames if ckpt else None)
     bar = _progress(cfg, frames)
     last_eval: dict[str, float] = {}
@@ -265,8 +266,7 @@ def train(cfg: Config) -> dict[str, float]:
             bar.close()
         close_collector(collector)
         eval_env.close()
-        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
-            logger.experiment.finish()
+        close_logger(logger, run_dir)
     return last_eval
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torchrl.record.loggers import Logger, get_logger
+from torchrl.record.loggers import Logger, WandbLogger, get_logger
 
 from edail_trl.errors import InputError
 
@@ -29,17 +29,66 @@ def wandb_mode() -> str:
     return "offline"
 
 
-def make_logger(kind: str, run_dir: Path, name: str, project: str, config: dict[str, Any]) -> Logger | None:
-    """A torchrl logger: ``wandb`` (offline unless logged in), ``csv`` or ``none``."""
+def wandb_group(cfg: Any) -> str:
+    """The W&B group of a run: ``<task>/<method>/<fraction>``, plus ``/<wandb_group or preset>`` when set, so the
+    seeds of one configuration form one group (one mean +- std curve in a grouped panel).
+
+    >>> from edail_common.config import Config
+    >>> wandb_group(Config.from_flat(task="maze2d", seed=3)), wandb_group(Config.from_flat(wandb_group="lr3e-5"))
+    ('maze2d/edail/0.01', 'fetchpush/edail/0.01/lr3e-5')
+    """
+    suffix = cfg.run.wandb_group or cfg.preset
+    return f"{cfg.task}/{cfg.method}/{cfg.demo_fraction:g}" + (f"/{suffix}" if suffix else "")
+
+
+def make_logger(cfg: Any, run_dir: Path, step_metric: str = "frames") -> Logger | None:
+    """The torchrl logger of ``cfg.run.logger``: ``wandb`` (offline unless logged in), ``csv`` or ``none``.
+
+    A W&B run gets the group :func:`wandb_group`, the job type ``train`` (``bc`` for the BC baseline), the
+    tags ``seed<seed>``, the method, the task and ``fraction<fraction>``, the flat config, and ``step_metric``
+    as the x-axis of every chart (``frames``; the BC baseline, which takes no env steps: ``bc/step``).
+    """
+    kind = cfg.run.logger
     if kind == "none":
         return None
     if kind == "csv":
         return get_logger("csv", logger_name=str(run_dir), experiment_name="csv")
     os.environ.setdefault("WANDB_SILENT", "true")
-    logger = get_logger("wandb", logger_name=str(run_dir), experiment_name=name,
-                        wandb_kwargs={"project": project, "mode": wandb_mode(), "config": config,
-                                      "dir": str(run_dir), "group": config.get("task")})
+    tags = [f"seed{cfg.seed}", cfg.method, cfg.task, f"fraction{cfg.demo_fraction:g}"]
+    logger = get_logger("wandb", logger_name=str(run_dir), experiment_name=cfg.name,
+                        wandb_kwargs={"project": cfg.run.wandb_project, "mode": wandb_mode(), "config": cfg.flat(),
+                                      "dir": str(run_dir), "group": wandb_group(cfg),
+                                      "job_type": "bc" if cfg.method == "bc" else "train", "tags": tags})
+    logger.experiment.define_metric(step_metric)
+    logger.experiment.define_metric("*", step_metric=step_metric)
     return logger
+
+
+def run_summary(path: Path) -> dict[str, float]:
+    """What a run reached, from its ``metrics.jsonl`` (so a resumed run counts its whole history): the final and
+    the best evaluation success rate and return, the frames, and the median ``time/fps`` of its iterations."""
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+    evals = [r for r in rows if "eval/success_rate" in r]
+    fps = sorted(r["time/fps"] for r in rows if "time/fps" in r)
+    out: dict[str, float] = {"frames": float(rows[-1]["frames"]) if rows else 0.0}
+    for key in ("success_rate", "return"):
+        values = [r[f"eval/{key}"] for r in evals if f"eval/{key}" in r]
+        if values:
+            out[f"final/eval_{key}"], out[f"best/eval_{key}"] = values[-1], max(values)
+    if fps:
+        out["time/fps_median"] = fps[len(fps) // 2]
+    return out
+
+
+def close_logger(logger: Logger | None, run_dir: Path) -> dict[str, float]:
+    """Write the run's :func:`run_summary` to ``summary.json`` (and to the W&B run's summary), then finish the
+    W&B run. Returns the summary."""
+    summary = run_summary(run_dir / "metrics.jsonl")
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    if isinstance(logger, WandbLogger):
+        logger.experiment.summary.update(summary)
+        logger.experiment.finish()
+    return summary
 
 
 class MetricsRecord:
@@ -63,10 +112,16 @@ class MetricsRecord:
             fh.write(json.dumps({"frames": frames, **metrics}) + "\n")
 
 
-def log_metrics(logger: Logger | None, record: MetricsRecord, metrics: dict[str, Any], frames: int) -> None:
+def log_metrics(logger: Logger | None, record: MetricsRecord, metrics: dict[str, Any], frames: int,
+                step: int | None = None) -> None:
+    """One logging step: a ``metrics.jsonl`` line and the logger's; W&B's step is ``step`` (default: ``frames``,
+    which is also logged as the charts' x-axis)."""
     clean = {k: float(v) for k, v in metrics.items()}
     record.write(frames, clean)
-    if logger is not None:
+    if isinstance(logger, WandbLogger):
+        logger.log_metrics({**clean, "frames": float(frames)}, step=frames if step is None else step,
+                           override_global_step=True)
+    elif logger is not None:
         logger.log_metrics(clean, step=frames)
 
 
