@@ -213,3 +213,41 @@ def test_fetchpush_lean_observation_matches_gymnasium_robotics():
         np.testing.assert_array_equal(lean["achieved_goal"], full["achieved_goal"])
         np.testing.assert_array_equal(lean["desired_goal"], full["desired_goal"])
     env.close()
+
+
+def test_collector_keeps_the_real_final_state_at_a_time_limit():
+    """At the truncation step the collector's ("next", "observation") is the state the episode ended in (what GAE
+    bootstraps from where the time limit is not a terminal), not the next episode's reset state, which is the
+    root observation of the following step. The raw gymnasium env, replayed with the same seed and actions,
+    ends in the same state."""
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+    from torchrl.collectors import Collector
+
+    from edail_trl.envs import make_gym_env
+
+    env = make_env("fetchpush", seed=0)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    policy = TensorDictModule(nn.Sequential(nn.Linear(obs_dim, 3), nn.Tanh()), in_keys=["observation"],
+                              out_keys=["action"])
+    torch.manual_seed(0)
+    collector = Collector(env, policy, frames_per_batch=64, total_frames=64, auto_register_policy_transforms=False)
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    t = int(batch["next", "truncated"].squeeze(-1).nonzero()[0])
+    assert t == 59 and bool(batch["next", "done"][t]) and not batch["next", "terminated"][: t + 1].any()
+    final = batch["next", "observation"][t]
+    assert not torch.equal(final, batch["observation"][t + 1])  # the next episode starts elsewhere
+    assert int(batch["step_count"][t + 1]) == 0
+    raw = make_gym_env("fetchpush")
+    try:
+        raw.reset(seed=0)  # make_env(seed=0) seeds this way; the collector's first reset is the next one
+        obs, _ = raw.reset()
+        assert torch.equal(torch.as_tensor(obs), batch["observation"][0])
+        for action in batch["action"][: t + 1]:
+            obs, *_ = raw.step(action.numpy())
+    finally:
+        raw.close()
+    assert torch.equal(torch.as_tensor(obs), final)
