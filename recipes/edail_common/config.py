@@ -347,6 +347,9 @@ class Config:
         return self.run.run_name or f"{self.method}_{self.task}_{self.demo_fraction:g}_s{self.seed}"
 
 
+_ARG_CONFIG = type(tyro.conf.arg())  # what opt() returns
+
+
 def _flat_fields() -> tuple[dict[str, tuple[str | None, str]], dict[str, tuple[Any, ...]]]:
     """``{flat name: (group or None, attribute)}`` in declaration order, and the choices of Literal fields."""
     out: dict[str, tuple[str | None, str]] = {}
@@ -356,7 +359,7 @@ def _flat_fields() -> tuple[dict[str, tuple[str | None, str]], dict[str, tuple[A
         for f in fields(kind):
             if f.name in _GROUPS and kind is Config:
                 continue
-            flat = next(m.name for m in get_args(hints[f.name])[1:] if isinstance(m, tyro.conf._confstruct._ArgConfig))
+            flat = next(m.name for m in get_args(hints[f.name])[1:] if isinstance(m, _ARG_CONFIG))
             flat = flat.replace("-", "_")
             out[flat] = (group, f.name)
             base = get_args(hints[f.name])[0]
