@@ -79,7 +79,7 @@ class EnvConfig:
                                  "across them")] = 32
     frames_per_batch: Annotated[Int, opt("frames_per_batch", "frames per PPO iteration (reference: 32 envs x 128 "
                                          "steps)")] = 4096
-    collector: Annotated[Literal["sync", "multisync", "async"], opt(
+    collector: Annotated[Literal[COLLECTORS], opt(
         "collector", "sync: in-process Collector (reference, bit-reproducible); multisync: collector_workers "
         "processes step num_envs/workers envs each, same policy per batch; async: the next batch is collected "
         "during the update (policy lag); see docs/benchmarks.md")] = "sync"
@@ -174,7 +174,7 @@ class RunConfig:
                                             "stochastic policy)")] = False
     checkpoint_interval: Annotated[Int, opt("checkpoint_interval", "frames between checkpoints (always one at "
                                             "the end)")] = 500_000
-    logger: Annotated[Literal["wandb", "csv", "none"], opt("logger", "wandb (offline unless logged in), csv or "
+    logger: Annotated[Literal[LOGGERS], opt("logger", "wandb (offline unless logged in), csv or "
                                                            "none")] = "wandb"
     wandb_project: Annotated[str, opt("wandb_project", "W&B project")] = "edail_trl"
     wandb_group: Annotated[Optional[str], opt("wandb_group", "names this configuration's overrides in the W&B "
