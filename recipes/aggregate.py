@@ -20,14 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from edail_common.evaluation import task_metric
 from plot_curves import aggregate, read_curve, read_rows, save_figure
 
-RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
 DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
-
-
-def task_metric(task: str) -> str:
-    return "eval/return" if task in RETURN_TASKS else "eval/success_rate"
 
 
 @dataclass

@@ -1,34 +1,44 @@
-"""Run a grid of recipes: tasks x methods x demo fractions x seeds (x biases), N at a time.
+"""Run a grid of recipes on Ray Tune: tasks x methods x demo fractions x seeds (x biases), one trial each.
 
     python recipes/grid.py --tasks fetchpush maze2d --methods edail drail gail bc --fractions 0.01 \\
-        --seeds 0 1 2 --total-frames 1e6 --jobs 2 --output-dir runs/grid [--dry-run] [-- --preset smoke]
+        --seeds 0 1 2 --total-frames 1e6 --output-dir ~/edail-runs/grid [--dry-run] [-- --preset smoke]
+    python recipes/grid.py ... --address auto            # the same grid on a running Ray cluster
 
-Each run is one subprocess ``python recipes/edail_<task>.py --method M --seed S --demo-fraction F
---total-frames N --output-dir DIR --run-name <method>_<task>_<F>_s<S> --logger csv --progress false [extra]``
-(with ``--biases``, also ``--bias B`` and the name ``<method>_<task>_<F>_b<B>_s<S>``). Its stdout and stderr
-go to ``DIR/<run>/log.txt``. A run whose ``final.pt`` exists is skipped; one with a ``checkpoint.pt`` is
-resumed with ``--resume``; anything else starts afresh. A failed run is reported and the grid goes on; the
-exit status is 1 if any run failed. Ctrl-C (or SIGTERM) asks the running runs to checkpoint and stop (the
-loop's graceful stop); a second Ctrl-C kills them. The next call resumes them. Then ``python recipes/aggregate.py DIR`` writes the tables and curves.
+Each trial is one recipe run, ``recipes/edail_<task>.py --method M --seed S --demo-fraction F --total-frames N
+--output-dir DIR --run-name <method>_<task>_<F>_s<S> --logger csv --progress false --threads C [extra]`` (with
+``--biases``, also ``--bias B`` and the name ``<method>_<task>_<F>_b<B>_s<S>``), trained in a Tune worker with
+``--cpus-per-trial`` CPUs (and ``--gpus-per-trial`` GPUs reserved). Without ``--address`` a local Ray starts
+with the machine's CPUs (``--num-cpus`` to use fewer), so that as many trials run at once as CPUs allow
+(``--max-concurrent`` caps it). Each trial reports ``frames``, ``eval/*`` and ``score`` (the task's metric) at
+every evaluation; ``--early-stop asha`` lets Tune's ASHA scheduler stop the weakest trials of a screening
+grid early.
+
+State lives on disk twice: each run in ``DIR/<run>/`` as for a run started by hand (``final.pt``: done and
+never trained again; ``checkpoint.pt``: resumed), and Tune's record of the grid in ``DIR/tune_<digest>/``.
+Calling the same command again restores the grid with ``Tuner.restore``: finished trials stay finished, the
+others (stopped, killed, or errored) resume from their run's last checkpoint. A different grid over the same
+``DIR`` (say, more seeds) gets its own Tune record and reuses the runs that are already there. The exit status
+is 1 if a trial errored. Then ``python recipes/aggregate.py DIR`` writes the tables and curves.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
+import os
 import shlex
-import signal
-import subprocess
 import sys
-import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 RECIPES = Path(__file__).resolve().parent
-DEFAULT_RECIPE_CMD = "{python} " + str(RECIPES / "edail_{task}.py")
+STATES = ("done", "resume", "new")
 
 
 @dataclass
-class Run:
-    """One cell of the grid."""
+class Trial:
+    """One cell of the grid: what it trains and the recipe flags that train it."""
 
     name: str
     task: str
@@ -36,15 +46,8 @@ class Run:
     fraction: float
     seed: int
     bias: float | None
-    run_dir: Path
-    cmd: list[str]
-    state: str  # "done" (final.pt: skipped), "resume" (checkpoint.pt) or "new"
-    result: str = ""  # after running: "ok", "failed (rc N)", "incomplete" (rc 0, no final.pt), "skipped"
-    seconds: float = 0.0
-    log: Path = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.log = self.run_dir / "log.txt"
+    run_dir: str
+    argv: list[str]
 
 
 def run_name(method: str, task: str, fraction: float, seed: int, bias: float | None = None) -> str:
@@ -58,114 +61,114 @@ def run_name(method: str, task: str, fraction: float, seed: int, bias: float | N
 
 
 def plan(tasks: list[str], methods: list[str], fractions: list[float], seeds: list[int], *,
-         total_frames: int, output_dir: Path, biases: list[float] | None = None,
-         recipe_cmd: str = DEFAULT_RECIPE_CMD, extra: list[str] | None = None) -> list[Run]:
-    """Every run of the grid (task-major order), with its command and its state on disk."""
-    runs = []
+         total_frames: int, output_dir: Path, biases: list[float] | None = None, threads: int = 1,
+         extra: list[str] | None = None) -> list[Trial]:
+    """Every trial of the grid (task-major order) with its recipe flags; ``output_dir`` is made absolute."""
+    output_dir = Path(output_dir).expanduser().absolute()
+    extra = list(extra or [])
+    trials = []
     for task in tasks:
         for method in methods:
             for fraction in fractions:
                 for bias in (biases or [None]):
                     for seed in seeds:
                         name = run_name(method, task, fraction, seed, bias)
-                        run_dir = output_dir / name
-                        cmd = [*shlex.split(recipe_cmd.format(python=shlex.quote(sys.executable), task=task)),
-                               "--method", method, "--seed", str(seed), "--demo-fraction", f"{fraction:g}",
-                               "--total-frames", str(total_frames), "--output-dir", str(output_dir),
-                               "--run-name", name, "--logger", "csv", "--progress", "false"]
+                        argv = ["--method", method, "--seed", str(seed), "--demo-fraction", f"{fraction:g}",
+                                "--total-frames", str(total_frames), "--output-dir", str(output_dir),
+                                "--run-name", name, "--logger", "csv", "--progress", "false"]
+                        if not any(a.split("=")[0] == "--threads" for a in extra):
+                            argv += ["--threads", str(threads)]
                         if bias is not None:
-                            cmd += ["--bias", f"{bias:g}"]
-                        cmd += list(extra or [])
-                        if (run_dir / "final.pt").exists():
-                            state = "done"
-                        elif (run_dir / "checkpoint.pt").exists():
-                            state = "resume"
-                            cmd += ["--resume", str(run_dir / "checkpoint.pt")]
-                        else:
-                            state = "new"
-                        runs.append(Run(name, task, method, fraction, seed, bias, run_dir, cmd, state))
-    return runs
+                            argv += ["--bias", f"{bias:g}"]
+                        trials.append(Trial(name, task, method, fraction, seed, bias, str(output_dir / name),
+                                            argv + extra))
+    return trials
 
 
-def _start(run: Run) -> tuple[subprocess.Popen, object]:
-    run.run_dir.mkdir(parents=True, exist_ok=True)
-    log = run.log.open("a")  # a resumed run keeps the log of its first part
-    log.write(f"\n===== {time.strftime('%Y-%m-%d %H:%M:%S')} {run.state}: {shlex.join(run.cmd)}\n")
-    log.flush()
-    # Same working directory as the grid, so a relative --output-dir means the same folder to both. Own
-    # session: a terminal Ctrl-C reaches only the grid, which forwards exactly one stop request (a second
-    # signal would make the loop skip its checkpoint).
-    proc = subprocess.Popen(run.cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    return proc, log
+def make_scheduler(early_stop: str, total_frames: int, grace_frames: int, reduction_factor: float) -> Any:
+    """None (every trial runs to the end) or ASHA on ``score`` over ``frames``.
+
+    ASHA compares trials at the same frame count and stops those below the top 1/``reduction_factor`` at each
+    rung (``grace_frames``, then x ``reduction_factor``). A mean over the trials that survive is biased
+    upwards: report screening means over every seed run to the same frame count, not over the survivors.
+    """
+    if early_stop == "none":
+        return None
+    from ray.tune.schedulers import ASHAScheduler
+
+    return ASHAScheduler(time_attr="frames", metric="score", mode="max", max_t=total_frames,
+                         grace_period=grace_frames, reduction_factor=reduction_factor)
 
 
-def _tail(path: Path, lines: int = 5) -> str:
-    try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
-    except OSError:
-        return ""
+def experiment_dir(output_dir: Path, trials: list[Trial], name: str | None = None) -> Path:
+    """Tune's folder for this grid: ``<output_dir>/<name>``, by default ``tune_<digest of the trials>``, so that
+    the same grid finds its record again and a different grid over the same run folders gets its own.
+
+    >>> t = plan(["maze2d"], ["edail"], [0.01], [0], total_frames=10, output_dir=Path("/runs"))
+    >>> experiment_dir(Path("/runs"), t) == experiment_dir(Path("/runs"), t), experiment_dir(Path("/runs"), t, "a")
+    (True, PosixPath('/runs/a'))
+    """
+    digest = hashlib.sha1(json.dumps([asdict(t) for t in trials], sort_keys=True).encode()).hexdigest()[:8]
+    return Path(output_dir).expanduser().absolute() / (name or f"tune_{digest}")
 
 
-def execute(runs: list[Run], jobs: int = 1, poll_s: float = 0.2) -> list[Run]:
-    """Run the runs that are not done, ``jobs`` at a time; fills ``result`` and ``seconds``."""
-    pending = [r for r in runs if r.state != "done"]
-    for r in runs:
-        if r.state == "done":
-            r.result = "skipped"
-    active: list[tuple[Run, subprocess.Popen, object, float]] = []
-    try:
-        while pending or active:
-            while pending and len(active) < max(1, jobs):
-                run = pending.pop(0)
-                proc, log = _start(run)
-                active.append((run, proc, log, time.monotonic()))
-                print(f"[grid] start  {run.name} ({run.state})", flush=True)
-            time.sleep(poll_s)
-            for item in list(active):
-                run, proc, log, t0 = item
-                rc = proc.poll()
-                if rc is None:
-                    continue
-                active.remove(item)
-                log.close()
-                run.seconds = time.monotonic() - t0
-                if rc != 0:
-                    run.result = f"failed (rc {rc})"
-                else:  # rc 0 without final.pt: the run stopped early with a checkpoint
-                    run.result = "ok" if (run.run_dir / "final.pt").exists() else "incomplete"
-                print(f"[grid] {run.result:<5} {run.name} in {run.seconds:.0f} s", flush=True)
-                if rc != 0:
-                    print(f"[grid]   see {run.log}:\n" + _tail(run.log), flush=True)
-    except KeyboardInterrupt:
-        print("[grid] stopping: the running runs checkpoint and exit (Ctrl-C again to kill them)", flush=True)
-        for _, proc, _, _ in active:
-            proc.send_signal(signal.SIGTERM)  # the loop's graceful stop: checkpoint, exit 0
-        try:
-            for _, proc, _, _ in active:
-                proc.wait()
-        except KeyboardInterrupt:
-            for _, proc, _, _ in active:
-                proc.kill()
-                proc.wait()
-        for run, _, log, t0 in active:
-            log.close()
-            run.seconds, run.result = time.monotonic() - t0, "interrupted"
-        raise
-    return runs
+def restorable(experiment: Path, trials: list[Trial]) -> bool:
+    """Whether ``experiment`` holds this grid's Tune record (then it is restored); another grid there is an
+    error rather than a silent mix."""
+    from ray import tune
+
+    if not tune.Tuner.can_restore(str(experiment)):
+        return False
+    plan_file = experiment / "grid_plan.json"
+    if not plan_file.exists() or json.loads(plan_file.read_text()) != [asdict(t) for t in trials]:
+        raise SystemExit(f"{experiment} holds another grid; give another --name (or none)")
+    return True
 
 
-def summary(runs: list[Run]) -> str:
-    """A plain-text table: run, state before, result, seconds."""
-    width = max([len(r.name) for r in runs] + [3])
-    lines = [f"{'run':<{width}}  {'before':<7} {'result':<16} seconds"]
-    for r in runs:
-        lines.append(f"{r.name:<{width}}  {r.state:<7} {r.result or '-':<16} {r.seconds:7.0f}")
-    count = lambda prefix: sum(r.result.startswith(prefix) for r in runs)  # noqa: E731
-    line = f"{len(runs)} runs: {count('ok')} ok, {count('skipped')} skipped, {count('failed')} failed"
-    for extra in ("incomplete", "interrupted"):
-        line += f", {count(extra)} {extra}" if count(extra) else ""
-    lines.append(line)
-    return "\n".join(lines)
+def fit(trials: list[Trial], *, experiment: Path, restore: bool, cpus_per_trial: float = 1,
+        gpus_per_trial: float = 0, max_concurrent: int = 0, scheduler: Any = None, max_failures: int = 0) -> Any:
+    """Run the grid with Ray Tune, or with ``restore`` finish the one recorded in ``experiment`` (finished
+    trials stay finished, every other one resumes); returns Tune's ``ResultGrid``."""
+    from ray import tune
+
+    from edail_common.grid_trial import run_trial
+
+    trainable = tune.with_resources(run_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
+    if restore:
+        print(f"[grid] restoring {experiment}", flush=True)
+        return tune.Tuner.restore(str(experiment), trainable, resume_unfinished=True, resume_errored=True).fit()
+    planned = [asdict(t) for t in trials]
+    tuner = tune.Tuner(
+        trainable,
+        param_space={"trial": tune.grid_search(planned), "cwd": os.getcwd()},
+        tune_config=tune.TuneConfig(scheduler=scheduler, max_concurrent_trials=max_concurrent or None,
+                                    trial_name_creator=lambda t: t.config["trial"]["name"],
+                                    trial_dirname_creator=lambda t: t.config["trial"]["name"]),
+        run_config=tune.RunConfig(name=experiment.name, storage_path=str(experiment.parent),
+                                  checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
+                                  failure_config=tune.FailureConfig(max_failures=max_failures), verbose=1),
+    )
+    experiment.mkdir(parents=True, exist_ok=True)
+    (experiment / "grid_plan.json").write_text(json.dumps(planned, indent=1))
+    return tuner.fit()
+
+
+def summary(results: Any) -> tuple[str, int]:
+    """A plain-text table of the trials (name, status, frames, score) and the number of errored trials."""
+    rows, errors = [], 0
+    for result in results:
+        name = result.config["trial"]["name"]
+        metrics = result.metrics or {}
+        status = "error" if result.error else ("done" if Path(result.config["trial"]["run_dir"], "final.pt").exists()
+                                                 else "stopped")
+        errors += result.error is not None
+        rows.append((name, status, metrics.get("frames", 0), metrics.get("score", float("nan"))))
+    width = max([len(r[0]) for r in rows] + [5])
+    lines = [f"{'trial':<{width}}  {'status':<8} {'frames':>10}  score"]
+    lines += [f"{n:<{width}}  {s:<8} {int(f):>10}  {v:.4g}" for n, s, f, v in sorted(rows)]
+    count = lambda s: sum(r[1] == s for r in rows)  # noqa: E731
+    lines.append(f"{len(rows)} trials: {count('done')} done, {count('stopped')} stopped, {errors} errored")
+    return "\n".join(lines), errors
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,43 +184,62 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--biases", nargs="+", type=float, default=None, help="optional sweep over --bias")
     parser.add_argument("--total-frames", type=lambda s: int(float(s)), required=True)
-    parser.add_argument("--jobs", type=int, default=1, help="runs at a time")
-    parser.add_argument("--output-dir", type=Path, default=Path("runs/grid"))
-    parser.add_argument("--recipe-cmd", default=DEFAULT_RECIPE_CMD,
-                        help="command template of one run, with {python} and {task} (default: %(default)s)")
+    parser.add_argument("--output-dir", type=Path, default=Path(os.environ.get("EDAIL_RUNS", "runs")) / "grid",
+                        help="run folders and Tune's record of the grid (default: $EDAIL_RUNS/grid)")
+    parser.add_argument("--name", default=None,
+                        help="Tune's folder for the grid, under --output-dir (default: tune_<digest of the grid>)")
+    parser.add_argument("--address", default=None, help="join this Ray cluster ('auto': the local one)")
+    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all)")
+    parser.add_argument("--cpus-per-trial", type=float, default=1.0, help="also each run's torch --threads")
+    parser.add_argument("--gpus-per-trial", type=float, default=0.0)
+    parser.add_argument("--max-concurrent", type=int, default=0, help="trials at a time (0: as resources allow)")
+    parser.add_argument("--early-stop", choices=("none", "asha"), default="none")
+    parser.add_argument("--grace-frames", type=lambda s: int(float(s)), default=None,
+                        help="ASHA's first rung (default: total frames / 8)")
+    parser.add_argument("--reduction-factor", type=float, default=3.0, help="ASHA keeps 1/this at each rung")
+    parser.add_argument("--max-failures", type=int, default=0, help="retries of an errored trial")
     parser.add_argument("--dry-run", action="store_true", help="print the plan, run nothing")
     args = parser.parse_args(argv)
-    if args.recipe_cmd == DEFAULT_RECIPE_CMD:
-        missing = [t for t in args.tasks if not (RECIPES / f"edail_{t}.py").exists()]
-        if missing:
-            parser.error(f"no recipe for {missing}; recipes: "
-                         f"{', '.join(sorted(p.stem[6:] for p in RECIPES.glob('edail_*.py')))}")
-    runs = plan(args.tasks, args.methods, args.fractions, args.seeds, total_frames=args.total_frames,
-                output_dir=args.output_dir, biases=args.biases, recipe_cmd=args.recipe_cmd, extra=extra)
+    missing = [t for t in args.tasks if not (RECIPES / f"edail_{t}.py").exists()]
+    if missing:
+        parser.error(f"no recipe for {missing}; recipes: "
+                     f"{', '.join(sorted(p.stem[6:] for p in RECIPES.glob('edail_*.py')))}")
+    if args.early_stop == "asha" and len(args.tasks) > 1:
+        parser.error("--early-stop asha ranks every trial of the grid against the others: give one task")
+    trials = plan(args.tasks, args.methods, args.fractions, args.seeds, total_frames=args.total_frames,
+                  output_dir=args.output_dir, biases=args.biases, threads=max(1, int(args.cpus_per_trial)),
+                  extra=extra)
+    from edail_common.grid_trial import run_state
+
+    states = [run_state(Path(t.run_dir)) for t in trials]
     if args.dry_run:
-        for r in runs:
-            print(f"{r.state:<7} {shlex.join(r.cmd)}")
-        print(f"{len(runs)} runs: {sum(r.state == 'done' for r in runs)} done, "
-              f"{sum(r.state == 'resume' for r in runs)} to resume, {sum(r.state == 'new' for r in runs)} new")
+        for t, state in zip(trials, states):
+            print(f"{state:<7} {t.name}: edail_{t.task}.py {shlex.join(t.argv)}")
+        print(f"{len(trials)} trials: " + ", ".join(f"{states.count(s)} {s}" for s in STATES))
         return 0
+    experiment = experiment_dir(args.output_dir, trials, args.name)
+    restore = restorable(experiment, trials)
+    import ray
+
+    # the trials import the recipes (edail_<task>, edail_common) by module name
+    path = os.pathsep.join(p for p in (str(RECIPES), os.environ.get("PYTHONPATH", "")) if p)
+    runtime_env = {"env_vars": {"PYTHONPATH": path}}
+    if args.address:
+        ray.init(address=args.address, runtime_env=runtime_env)
+    else:
+        # Ray starts its workers at niceness 15 by default; here the trials are the work, not background tasks
+        os.environ.setdefault("RAY_worker_niceness", "0")
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False, runtime_env=runtime_env)
+    scheduler = make_scheduler(args.early_stop, args.total_frames, args.grace_frames or args.total_frames // 8,
+                               args.reduction_factor)
     try:
-        previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM to the grid = Ctrl-C
-    except ValueError:  # not the main thread
-        previous = None
-    try:
-        execute(runs, jobs=args.jobs)
-    except KeyboardInterrupt:
-        print(summary(runs))
-        return 130
+        results = fit(trials, experiment=experiment, restore=restore, cpus_per_trial=args.cpus_per_trial,
+                      gpus_per_trial=args.gpus_per_trial, max_concurrent=args.max_concurrent, scheduler=scheduler, max_failures=args.max_failures)
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-    print(summary(runs))
-    return 0 if all(r.result in ("ok", "skipped") for r in runs) else 1
-
-
-def _raise_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+        ray.shutdown()
+    text, errors = summary(results)
+    print(text)
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""The method table, the grid runner (planning / skip / resume / failures with a fake recipe) and the aggregation
-(on synthetic metrics.jsonl files with hand-computed means and stds)."""
+"""The method table, the grid on Ray Tune (planning, ASHA's rungs, two real smoke trials, a killed grid resumed)
+and the aggregation (on synthetic metrics.jsonl files with hand-computed means and stds)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +7,6 @@ import math
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -91,166 +90,157 @@ def test_each_adversarial_method_composes_one_update_and_reward(name):
     assert torch.allclose(r, expected, atol=1e-6)
 
 
-# ---- grid runner ------------------------------------------------------------------------------------------------
+# ---- grid on Ray Tune -------------------------------------------------------------------------------------------
 
-FAKE_RECIPE = textwrap.dedent('''
-    """A stand-in recipe: writes what a real run writes; method 'bad' fails."""
-    import argparse, json, signal, sys, time
-    from pathlib import Path
-    p = argparse.ArgumentParser()
-    for flag in ("--task", "--method", "--seed", "--demo-fraction", "--total-frames", "--output-dir", "--run-name",
-                 "--logger", "--progress", "--resume", "--bias", "--eval-interval"):
-        p.add_argument(flag)
-    a = p.parse_args()
-    run = Path(a.output_dir) / a.run_name
-    run.mkdir(parents=True, exist_ok=True)
-    def stop(*_):
-        (run / "checkpoint.pt").write_text("x")
-        print("stopped with a checkpoint", flush=True)
-        sys.exit(0)
-    if a.method in ("early", "slow"):  # the loop's graceful stop: checkpoint.pt, exit 0, no final.pt
-        signal.signal(signal.SIGTERM, stop)  # before "start" is traced: the tests signal once they see it
-    trace = Path(a.output_dir) / "trace.txt"
-    with trace.open("a") as fh:
-        fh.write(f"start {a.run_name}\\n")
-    print("hello from", a.run_name, "resume" if a.resume else "fresh", flush=True)
-    if a.method in ("early", "slow"):
-        time.sleep(60 if a.method == "slow" else 0.1)
-        stop()
-    # concurrency, observed without clocks: each run marks itself live and records how many runs it sees
-    # live; it waits (for at most 20 s, the lone last run) until it has seen a second one
-    live = Path(a.output_dir) / "live"
-    live.mkdir(exist_ok=True)
-    (live / a.run_name).write_text("x")
-    seen = 0
-    for _ in range(200):
-        seen = max(seen, len(list(live.iterdir())))
-        if seen >= 2:
-            break
-        time.sleep(0.1)
-    with trace.open("a") as fh:
-        fh.write(f"saw {a.run_name} {seen}\\n")
-    (live / a.run_name).unlink()
-    if a.method == "bad":
-        print("boom", file=sys.stderr)
-        sys.exit(3)
-    (run / "config.json").write_text(json.dumps(dict(task=a.task, method=a.method, seed=int(a.seed),
-                                                     demo_fraction=float(a.demo_fraction))))
-    (run / "metrics.jsonl").write_text(json.dumps({"frames": int(a.total_frames), "eval/success_rate": 1.0}) + "\\n")
-    (run / "final.pt").write_text("x")
-''')
-
-
-@pytest.fixture
-def fake_recipe(tmp_path):
-    path = tmp_path / "fake_recipe.py"
-    path.write_text(FAKE_RECIPE)
-    return "{python} " + str(path) + " --task {task}"
-
-
-def test_plan_names_commands_and_states(tmp_path):
-    out = tmp_path / "grid"
-    (out / "edail_maze2d_0.01_s1").mkdir(parents=True)
-    (out / "edail_maze2d_0.01_s1" / "final.pt").write_text("x")
-    (out / "gail_maze2d_0.01_s0").mkdir(parents=True)
-    (out / "gail_maze2d_0.01_s0" / "checkpoint.pt").write_text("x")
+def test_plan_names_flags_and_run_dirs(tmp_path):
     runs = grid.plan(["maze2d", "fetchpush"], ["edail", "gail"], [0.01], [0, 1], total_frames=1000,
-                     output_dir=out, extra=["--preset", "smoke"])
+                     output_dir=tmp_path / "grid", extra=["--preset", "smoke"])
     assert [r.name for r in runs[:4]] == ["edail_maze2d_0.01_s0", "edail_maze2d_0.01_s1",
                                           "gail_maze2d_0.01_s0", "gail_maze2d_0.01_s1"]
     assert len(runs) == 8 and len({r.name for r in runs}) == 8
-    states = {r.name: r.state for r in runs}
-    assert states["edail_maze2d_0.01_s1"] == "done" and states["gail_maze2d_0.01_s0"] == "resume"
-    assert sum(s == "new" for s in states.values()) == 6
-    cmd = runs[0].cmd
-    assert cmd[0] == sys.executable and cmd[1] == str(ROOT / "recipes" / "edail_maze2d.py")
-    flags = dict(zip(cmd[2::2], cmd[3::2]))
+    first = runs[0]
+    assert first.task == "maze2d" and first.run_dir == str(tmp_path / "grid" / "edail_maze2d_0.01_s0")
+    flags = dict(zip(first.argv[::2], first.argv[1::2]))
     assert flags == {"--method": "edail", "--seed": "0", "--demo-fraction": "0.01", "--total-frames": "1000",
-                     "--output-dir": str(out), "--run-name": "edail_maze2d_0.01_s0", "--logger": "csv",
-                     "--progress": "false", "--preset": "smoke"}
-    resume = next(r for r in runs if r.state == "resume").cmd
-    assert resume[-2:] == ["--resume", str(out / "gail_maze2d_0.01_s0" / "checkpoint.pt")]
-    swept = grid.plan(["maze2d"], ["edail"], [0.1], [0], total_frames=10, output_dir=out, biases=[0.4, 3])
+                     "--output-dir": str(tmp_path / "grid"), "--run-name": "edail_maze2d_0.01_s0",
+                     "--logger": "csv", "--progress": "false", "--threads": "1", "--preset": "smoke"}
+    swept = grid.plan(["maze2d"], ["edail"], [0.1], [0], total_frames=10, output_dir=tmp_path, biases=[0.4, 3],
+                      threads=2, extra=["--threads=4"])
     assert [r.name for r in swept] == ["edail_maze2d_0.1_b0.4_s0", "edail_maze2d_0.1_b3_s0"]
-    assert swept[1].cmd[-2:] == ["--bias", "3"]
+    assert swept[1].argv[-3:] == ["--bias", "3", "--threads=4"] and "--threads" not in swept[1].argv  # extra wins
+    relative = grid.plan(["maze2d"], ["edail"], [0.01], [0], total_frames=10, output_dir=Path("runs"))
+    assert Path(relative[0].run_dir).is_absolute()  # a trial runs in another working directory
 
 
-def test_dry_run_runs_nothing(tmp_path, fake_recipe, capsys):
+def test_dry_run_shows_each_runs_state_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "grid"
+    (out / "edail_maze2d_0.01_s1").mkdir(parents=True)
+    (out / "edail_maze2d_0.01_s1" / "final.pt").write_text("x")
+    (out / "bc_maze2d_0.01_s0").mkdir(parents=True)
+    (out / "bc_maze2d_0.01_s0" / "checkpoint.pt").write_text("x")
     rc = grid.main(["--tasks", "maze2d", "--methods", "edail", "bc", "--seeds", "0", "1", "--total-frames", "1e3",
-                    "--output-dir", str(out), "--recipe-cmd", fake_recipe, "--dry-run", "--", "--eval-interval", "5"])
+                    "--output-dir", str(out), "--dry-run", "--", "--eval-interval", "5"])
     text = capsys.readouterr().out
-    assert rc == 0 and not out.exists()
-    assert "4 runs: 0 done, 0 to resume, 4 new" in text and "--eval-interval 5" in text
-    assert "--total-frames 1000" in text
+    assert rc == 0 and sorted(p.name for p in out.iterdir()) == ["bc_maze2d_0.01_s0", "edail_maze2d_0.01_s1"]
+    assert "4 trials: 1 done, 1 resume, 2 new" in text
+    assert "done    edail_maze2d_0.01_s1: edail_maze2d.py --method edail" in text
+    assert "resume  bc_maze2d_0.01_s0" in text and "--total-frames 1000" in text and "--eval-interval 5" in text
 
 
-def test_grid_runs_in_parallel_skips_resumes_and_survives_a_failure(tmp_path, fake_recipe, capsys):
-    out = tmp_path / "grid"
-    (out / "good_maze2d_0.01_s1").mkdir(parents=True)
-    (out / "good_maze2d_0.01_s1" / "checkpoint.pt").write_text("x")
-    args = ["--tasks", "maze2d", "--methods", "good", "bad", "--seeds", "0", "1", "--total-frames", "100",
-            "--output-dir", str(out), "--recipe-cmd", fake_recipe, "--jobs", "2"]
-    assert grid.main(args) == 1  # one method fails: reported, the others still ran
-    text = capsys.readouterr().out
-    assert "4 runs: 2 ok, 0 skipped, 2 failed" in text and "boom" in text
-    for seed in (0, 1):
-        assert (out / f"good_maze2d_0.01_s{seed}" / "final.pt").exists()
-        assert "boom" in (out / f"bad_maze2d_0.01_s{seed}" / "log.txt").read_text()
-    log = (out / "good_maze2d_0.01_s1" / "log.txt").read_text()
-    assert "resume: " in log and "hello from good_maze2d_0.01_s1 resume" in log
-    assert "hello from good_maze2d_0.01_s0 fresh" in (out / "good_maze2d_0.01_s0" / "log.txt").read_text()
-    # at most --jobs runs at a time, and they did overlap (the runs' own counts of live runs, no clocks)
-    seen = [int(line.split()[2]) for line in (out / "trace.txt").read_text().splitlines() if line.startswith("saw")]
-    assert len(seen) == 4 and max(seen) == 2
-    # second call: the finished runs are skipped, the failed ones tried again
-    assert grid.main(args) == 1
-    text = capsys.readouterr().out
-    assert "4 runs: 0 ok, 2 skipped, 2 failed" in text
-
-
-def test_a_run_that_stops_early_is_incomplete_and_resumed_next_time(tmp_path, fake_recipe, capsys):
-    out = tmp_path / "grid"
-    args = ["--tasks", "maze2d", "--methods", "early", "--total-frames", "100", "--output-dir", str(out),
-            "--recipe-cmd", fake_recipe]
-    assert grid.main(args) == 1
-    assert "1 runs: 0 ok, 0 skipped, 0 failed, 1 incomplete" in capsys.readouterr().out
-    assert grid.plan(["maze2d"], ["early"], [0.01], [0], total_frames=100, output_dir=out,
-                     recipe_cmd=fake_recipe)[0].state == "resume"
-
-
-def test_ctrl_c_asks_every_running_run_to_checkpoint_once(tmp_path, fake_recipe):
-    """SIGINT to the grid: each child gets one SIGTERM (the loop's graceful stop) and checkpoints."""
-    out = tmp_path / "grid"
-    argv = [str(ROOT / "recipes" / "grid.py"), "--tasks", "maze2d", "--methods", "slow", "--seeds", "0", "1", "2",
-            "--jobs", "2", "--total-frames", "100", "--output-dir", str(out), "--recipe-cmd", fake_recipe]
-    # A shell's background job (`make test &`, nohup) inherits SIGINT as *ignored*, and Python then never
-    # installs its KeyboardInterrupt handler: the grid gets Python's own handler back first, as in a terminal
-    # (in the child itself, not with preexec_fn between fork and exec of this multi-threaded process).
-    start = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-             f"sys.argv = {argv!r}; runpy.run_path(sys.argv[0], run_name='__main__')")
-    proc = subprocess.Popen([sys.executable, "-c", start], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    trace = out / "trace.txt"
-    deadline = time.monotonic() + 60
-    while not (trace.exists() and trace.read_text().count("start") == 2):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    text, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 130, text
-    assert "2 interrupted" in text
-    for seed in (0, 1):
-        run = out / f"slow_maze2d_0.01_s{seed}"
-        assert (run / "checkpoint.pt").exists() and not (run / "final.pt").exists()
-        assert "stopped with a checkpoint" in (run / "log.txt").read_text()
-    assert not (out / "slow_maze2d_0.01_s2").exists()  # never started
-
-
-def test_unknown_recipe_is_an_error(capsys):
+def test_bad_grids_are_errors(capsys):
     with pytest.raises(SystemExit):
         grid.main(["--tasks", "nope", "--total-frames", "10"])
     assert "no recipe for ['nope']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        grid.main(["--tasks", "maze2d", "fetchpush", "--total-frames", "10", "--early-stop", "asha"])
+    assert "--early-stop asha ranks every trial of the grid against the others: give one task" in \
+        capsys.readouterr().err
+
+
+def test_asha_stops_a_trial_below_the_rung_cutoff_in_frames():
+    """ASHA as the grid configures it: rungs in frames, higher score better, 1/3 kept at each rung."""
+    from ray.tune.schedulers import TrialScheduler
+
+    assert grid.make_scheduler("none", 1000, 100, 3) is None
+    asha = grid.make_scheduler("asha", total_frames=900, grace_frames=100, reduction_factor=3)
+    trials = [type("T", (), {"trial_id": str(i)})() for i in range(3)]
+    for t in trials:
+        asha.on_trial_add(None, t)
+    act = lambda t, frames, score: asha.on_trial_result(None, t, {"frames": frames, "score": score})  # noqa: E731
+    assert act(trials[0], 50, 0.0) == TrialScheduler.CONTINUE   # before the first rung (100 frames)
+    assert act(trials[0], 100, 0.9) == TrialScheduler.CONTINUE  # first at the rung: nothing to compare with
+    assert act(trials[1], 100, 0.5) == TrialScheduler.STOP      # below the top third of [0.9]
+    assert act(trials[2], 100, 0.95) == TrialScheduler.CONTINUE
+    assert asha.on_trial_result(None, trials[2], {"frames": 120}) == TrialScheduler.CONTINUE  # no score: ignored
+
+
+def _grid(out: Path, *args: str, seeds=("0", "1"), frames="1024") -> list[str]:
+    return [sys.executable, str(ROOT / "recipes" / "grid.py"), "--tasks", "maze2d", "--methods", "edail",
+            "--seeds", *seeds, "--total-frames", frames, "--output-dir", str(out), "--num-cpus", "2", *args,
+            "--", "--preset", "smoke"]
+
+
+GRID_ENV = {"TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "0", "RAY_DEDUP_LOGS": "0"}
+
+
+def _frames(run: Path) -> list[int]:
+    return [json.loads(line)["frames"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.timeout(600)
+def test_grid_trains_two_smoke_trials_on_ray_tune_and_never_reruns_them(tmp_path):
+    import os
+
+    out = tmp_path / "grid"
+    env = {**os.environ, **GRID_ENV}
+    done = subprocess.run(_grid(out), capture_output=True, text=True, env=env, timeout=500)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "2 trials: 2 done, 0 stopped, 0 errored" in done.stdout
+    runs = [out / f"edail_maze2d_0.01_s{s}" for s in (0, 1)]
+    for run in runs:
+        assert (run / "final.pt").exists() and (run / "policy.pt").exists()
+        assert _frames(run) == [512, 1024]  # two iterations, each with an evaluation (the last one is the final)
+    # what each trial reported to Tune: frames, the evaluation, and score = the task's metric
+    (record,) = [p for p in out.iterdir() if p.name.startswith("tune_")]
+    results = [json.loads(line) for line in (record / "edail_maze2d_0.01_s0" / "result.json").read_text().splitlines()]
+    assert [r["frames"] for r in results] == [512, 1024]
+    assert all(r["score"] == r["eval/success_rate"] for r in results) and results[-1]["checkpoint_dir_name"]
+    logged = {json.dumps(r, sort_keys=True) for r in (json.loads(x) for x in (runs[0] / "metrics.jsonl")
+                                                       .read_text().splitlines()) if "eval/return" in r}
+    assert len(logged) == 2
+    # the grid's results aggregate as any runs do (Tune's folder holds no run)
+    rows = aggregate.run([out], tmp_path / "results.md", budgets=[1024], plots=False)
+    assert [(r["method"], r["seeds"], r["finished"]) for r in rows] == [("edail", 2, 2)]
+    # the same command again: Tune restores the finished grid and trains nothing
+    before = {run: (run / "metrics.jsonl").read_bytes() for run in runs}
+    again = subprocess.run(_grid(out), capture_output=True, text=True, env=env, timeout=500)
+    assert again.returncode == 0 and "[grid] restoring" in again.stdout, again.stdout[-3000:]
+    assert "2 trials: 2 done" in again.stdout
+    assert all((run / "metrics.jsonl").read_bytes() == before[run] for run in runs)
+    # a bigger grid over the same runs: its own Tune record; the finished runs report, only seed 2 trains
+    more = subprocess.run(_grid(out, seeds=("0", "1", "2")), capture_output=True, text=True, env=env, timeout=500)
+    assert more.returncode == 0 and "3 trials: 3 done" in more.stdout, more.stdout[-3000:]
+    assert "[grid] edail_maze2d_0.01_s0: done" in more.stdout and "[grid] edail_maze2d_0.01_s2: new" in more.stdout
+    assert all((run / "metrics.jsonl").read_bytes() == before[run] for run in runs)
+    assert len([p for p in out.iterdir() if p.name.startswith("tune_")]) == 2
+    # naming another grid's record is refused (before Ray starts) rather than mixed in
+    with pytest.raises(SystemExit, match="holds another grid; give another --name"):
+        grid.main(_grid(out, "--name", record.name, seeds=("5",))[2:])
+
+
+@pytest.mark.timeout(600)
+def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
+    """SIGKILL to the whole grid (driver, Ray, workers: a crashed node) once both runs have a checkpoint; the
+    same command then restores the grid and each trial resumes from its run's checkpoint.pt."""
+    import os
+
+    out = tmp_path / "grid"
+    env = {**os.environ, **GRID_ENV}
+    cmd = _grid(out, frames="16384")
+    log = (tmp_path / "first.log").open("w")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    runs = [out / f"edail_maze2d_0.01_s{s}" for s in (0, 1)]
+    deadline = time.monotonic() + 400
+    try:
+        while not all((run / "checkpoint.pt").exists() for run in runs):
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "first.log").read_text()[-3000:]
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        log.close()
+    assert not any((run / "final.pt").exists() for run in runs)  # killed part-way
+    killed_at = {run: _frames(run)[-1] for run in runs}
+    assert all(0 < f < 16384 for f in killed_at.values())
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=500)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "2 trials: 2 done, 0 stopped, 0 errored" in again.stdout
+    for run in runs:
+        assert f"[grid] {run.name}: resume" in again.stdout
+        frames = _frames(run)
+        # one log: rows logged after the checkpoint it resumed from were dropped, then it went on to the end
+        assert frames == list(range(512, 16385, 512))
+        assert (run / "final.pt").exists()
 
 
 # ---- aggregation ------------------------------------------------------------------------------------------------

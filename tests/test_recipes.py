@@ -514,3 +514,30 @@ def test_runs_go_to_edail_runs_when_it_is_set(tmp_path: Path, monkeypatch: pytes
     assert Config().run.output_dir == str(tmp_path) and parse_args(Config(), []).run.output_dir == str(tmp_path)
     assert parse_args(Config(), ["--output-dir", "elsewhere"]).run.output_dir == "elsewhere"
 
+
+
+def test_report_hook_gets_every_evaluation_and_the_checkpoint_written_since(tmp_path: Path) -> None:
+    """``train(cfg, report=f)``: what a grid reports to Ray Tune, for the adversarial loop, a stopped run and BC."""
+    calls: list[tuple[dict, Path | None]] = []
+    cfg = smoke(tmp_path, total_frames=2048, eval_interval=1024, checkpoint_interval=512)
+    last = train(cfg, report=lambda metrics, ckpt: calls.append((metrics, ckpt)))
+    run = tmp_path / cfg.name
+    assert [(m["frames"], c) for m, c in calls] == [(1024, run / "checkpoint.pt"), (2048, run / "checkpoint.pt")]
+    evals = [r for r in rows(run) if "eval/success_rate" in r]
+    assert [m for m, _ in calls] == [{k: v for k, v in r.items() if k == "frames" or k.startswith("eval/")}
+                                     for r in evals]
+    assert calls[-1][0] == {"frames": 2048, **last}
+    calls.clear()  # stopped after an unreported iteration: its last evaluation, with the checkpoint it stopped on
+    stopped = smoke(tmp_path, total_frames=2048, eval_interval=1024, checkpoint_interval=1024, stop_at_frames=1536,
+                    run_name="stopped")
+    train(stopped, report=lambda metrics, ckpt: calls.append((metrics, ckpt)))
+    assert [(m["frames"], c.name) for m, c in calls] == [(1024, "checkpoint.pt"), (1024, "checkpoint.pt")]
+    assert load_state(tmp_path / "stopped" / "checkpoint.pt")["frames"] == 1536
+    calls.clear()  # no evaluation at the last iteration: the final one, with final.pt
+    odd = smoke(tmp_path, total_frames=1536, eval_interval=1024, run_name="odd")
+    train(odd, report=lambda metrics, ckpt: calls.append((metrics, ckpt)))
+    assert [(m["frames"], c.name) for m, c in calls] == [(1024, "checkpoint.pt"), (1536, "final.pt")]
+    calls.clear()
+    bc = smoke(tmp_path, method="bc", run_name="bc")
+    result = train(bc, report=lambda metrics, ckpt: calls.append((metrics, ckpt)))
+    assert calls == [({"frames": 0, **result}, tmp_path / "bc" / "final.pt")]

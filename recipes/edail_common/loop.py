@@ -18,7 +18,7 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -131,8 +131,16 @@ def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm
     return {f"eval/{k}": v for k, v in result.items()}
 
 
-def train(cfg: Config) -> dict[str, float]:
-    """Train with ``cfg``; returns the last evaluation's metrics."""
+Report = Callable[[dict[str, float], Path | None], None]  # see train()
+
+
+def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
+    """Train with ``cfg``; returns the last evaluation's metrics.
+
+    ``report(metrics, checkpoint)``, if given, is called after every evaluation with ``frames`` and the
+    evaluation's ``eval/*`` values, and with the path of the checkpoint written since the previous call (or
+    None): what a hyper-parameter search needs to compare and stop runs (``recipes/grid.py`` reports it to
+    Ray Tune). BC calls it once, with its final evaluation at 0 frames."""
     cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
     method = METHODS[cfg.method]
     run_dir = Path(cfg.run.output_dir) / cfg.name
@@ -159,7 +167,10 @@ def train(cfg: Config) -> dict[str, float]:
     if method.trainer == "bc":  # supervised only: the training envs were needed just to validate the demos
         train_env.close()
         eval_env.close()
-        return train_bc(cfg, run_dir, expert)
+        result = train_bc(cfg, run_dir, expert)
+        if report is not None:
+            report({"frames": 0, **result}, run_dir / "final.pt")
+        return result
 
     # --- components ----------------------------------------------------------------------------------
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
@@ -186,6 +197,7 @@ def train(cfg: Config) -> dict[str, float]:
     bar = _progress(cfg, frames)
     last_eval: dict[str, float] = {}
     last_eval_frames = -1
+    unreported: Path | None = None  # the latest checkpoint written since the last report
     next_eval = (frames // cfg.run.eval_interval + 1) * cfg.run.eval_interval if cfg.run.eval_interval else None
 
     def checkpoint(path: Path) -> None:
@@ -245,21 +257,30 @@ def train(cfg: Config) -> dict[str, float]:
             if cfg.run.checkpoint_interval and frames // cfg.run.checkpoint_interval > boundary:
                 boundary = frames // cfg.run.checkpoint_interval
                 checkpoint(run_dir / "checkpoint.pt")
+                unreported = run_dir / "checkpoint.pt"
                 if cfg.run.keep_checkpoints:
                     checkpoint(run_dir / f"checkpoint_{frames}.pt")
                 if cfg.research.reset_at_checkpoint:
                     reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
+            if report is not None and last_eval_frames == frames:
+                report({"frames": frames, **last_eval}, unreported)
+                unreported = None
             _advance(bar, batch.numel(), metrics, last_eval)
         if stopping() and frames < cfg.total_frames:
             checkpoint(run_dir / "checkpoint.pt")
+            if report is not None and last_eval and last_eval_frames != frames:  # the newer checkpoint
+                report({"frames": last_eval_frames, **last_eval}, run_dir / "checkpoint.pt")
             how = "interrupted" if stop.requested else "stopped"
             print(f"{how} at {frames} frames; resume with --resume {run_dir / 'checkpoint.pt'}")
             return last_eval
-        if last_eval_frames != frames:  # always end with an evaluation of the final policy
+        final_eval = last_eval_frames != frames
+        if final_eval:  # always end with an evaluation of the final policy
             last_eval = run_eval()
             log_metrics(logger, record, last_eval, frames)
         checkpoint(run_dir / "final.pt")
         export_policy(load_checkpoint(run_dir / "final.pt"), run_dir / "policy.pt")  # actor + frozen statistics
+        if report is not None and final_eval:  # (an evaluation at the last iteration was reported above)
+            report({"frames": frames, **last_eval}, run_dir / "final.pt")
     finally:
         stop.restore()
         if bar is not None:
