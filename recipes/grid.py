@@ -217,9 +217,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{state:<7} {t.name}: edail_{t.task}.py {shlex.join(t.argv)}")
         print(f"{len(trials)} trials: " + ", ".join(f"{states.count(s)} {s}" for s in STATES))
         return 0
+    try:
+        import ray
+    except ImportError:
+        parser.error("the grid runs on Ray Tune: pip install -e '.[grid]' (make setup installs it)")
     experiment = experiment_dir(args.output_dir, trials, args.name)
     restore = restorable(experiment, trials)
-    import ray
 
     # the trials import the recipes (edail_<task>, edail_common) by module name
     path = os.pathsep.join(p for p in (str(RECIPES), os.environ.get("PYTHONPATH", "")) if p)

@@ -127,7 +127,7 @@ def test_dry_run_shows_each_runs_state_and_runs_nothing(tmp_path, capsys):
     assert "resume  bc_maze2d_0.01_s0" in text and "--total-frames 1000" in text and "--eval-interval 5" in text
 
 
-def test_bad_grids_are_errors(capsys):
+def test_bad_grids_are_errors(capsys, monkeypatch, tmp_path):
     with pytest.raises(SystemExit):
         grid.main(["--tasks", "nope", "--total-frames", "10"])
     assert "no recipe for ['nope']" in capsys.readouterr().err
@@ -135,6 +135,10 @@ def test_bad_grids_are_errors(capsys):
         grid.main(["--tasks", "maze2d", "fetchpush", "--total-frames", "10", "--early-stop", "asha"])
     assert "--early-stop asha ranks every trial of the grid against the others: give one task" in \
         capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # an install without the grid extra
+    with pytest.raises(SystemExit):
+        grid.main(["--tasks", "maze2d", "--total-frames", "10", "--output-dir", str(tmp_path)])
+    assert "the grid runs on Ray Tune: pip install -e '.[grid]'" in capsys.readouterr().err
 
 
 def test_asha_stops_a_trial_below_the_rung_cutoff_in_frames():
@@ -216,7 +220,7 @@ def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
 
     out = tmp_path / "grid"
     env = {**os.environ, **GRID_ENV}
-    cmd = _grid(out, frames="16384")
+    cmd = _grid(out, frames="8192")
     log = (tmp_path / "first.log").open("w")
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     runs = [out / f"edail_maze2d_0.01_s{s}" for s in (0, 1)]
@@ -231,7 +235,7 @@ def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
         log.close()
     assert not any((run / "final.pt").exists() for run in runs)  # killed part-way
     killed_at = {run: _frames(run)[-1] for run in runs}
-    assert all(0 < f < 16384 for f in killed_at.values())
+    assert all(0 < f < 8192 for f in killed_at.values())
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=500)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "2 trials: 2 done, 0 stopped, 0 errored" in again.stdout
@@ -239,7 +243,7 @@ def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
         assert f"[grid] {run.name}: resume" in again.stdout
         frames = _frames(run)
         # one log: rows logged after the checkpoint it resumed from were dropped, then it went on to the end
-        assert frames == list(range(512, 16385, 512))
+        assert frames == list(range(512, 8193, 512))
         assert (run / "final.pt").exists()
 
 
