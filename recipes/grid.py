@@ -32,6 +32,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from edail_common.grid_trial import run_state, run_trial
+
 RECIPES = Path(__file__).resolve().parent
 STATES = ("done", "resume", "new")
 
@@ -131,8 +133,6 @@ def fit(trials: list[Trial], *, experiment: Path, restore: bool, cpus_per_trial:
     trials stay finished, every other one resumes); returns Tune's ``ResultGrid``."""
     from ray import tune
 
-    from edail_common.grid_trial import run_trial
-
     trainable = tune.with_resources(run_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
     if restore:
         print(f"[grid] restoring {experiment}", flush=True)
@@ -209,8 +209,6 @@ def main(argv: list[str] | None = None) -> int:
     trials = plan(args.tasks, args.methods, args.fractions, args.seeds, total_frames=args.total_frames,
                   output_dir=args.output_dir, biases=args.biases, threads=max(1, int(args.cpus_per_trial)),
                   extra=extra)
-    from edail_common.grid_trial import run_state
-
     states = [run_state(Path(t.run_dir)) for t in trials]
     if args.dry_run:
         for t, state in zip(trials, states):
@@ -237,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
                                args.reduction_factor)
     try:
         results = fit(trials, experiment=experiment, restore=restore, cpus_per_trial=args.cpus_per_trial,
-                      gpus_per_trial=args.gpus_per_trial, max_concurrent=args.max_concurrent, scheduler=scheduler, max_failures=args.max_failures)
+                      gpus_per_trial=args.gpus_per_trial, max_concurrent=args.max_concurrent, scheduler=scheduler,
+                      max_failures=args.max_failures)
     finally:
         ray.shutdown()
     text, errors = summary(results)
