@@ -9,17 +9,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
-
-
-def task_metric(task: str) -> str:
-    """The evaluation metric a task is judged by: ``eval/return`` for Hopper and Walker, else success.
-
-    >>> task_metric("walker"), task_metric("fetchpush")
-    ('eval/return', 'eval/success_rate')
-    """
-    return "eval/return" if task in RETURN_TASKS else "eval/success_rate"
-
 
 def first_episodes(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
                    max_steps: int = 2000) -> Iterator[tuple[TensorDictBase, torch.Tensor]]:

@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .evaluation import task_metric
+from aggregate import task_metric  # the results table's metric is the one a grid compares
 
 
 def run_state(run_dir: Path) -> str:
