@@ -1,43 +1,91 @@
-"""One statistically guarded learning test (slow): EDAIL on Hopper from 1 % of the demonstrations lifts the
-evaluation return far above a random policy's within 150k frames."""
+"""The statistical learning guard (slow): EDAIL on Maze2D from 1 % of the demonstrations must clear a success bar
+set relative to the expert and to BC trained on the same demonstrations, and the negative control (the same
+run with a frozen discriminator) must not.
+
+Maze2D pays nothing for surviving: the episode ends at the goal and a policy that wanders gets 0 % success, so
+a run clears the bar only by imitating. Each run is scored by the mean success of its last
+``LAST_EVALUATIONS`` evaluations (50 episodes each), which averages out most of one evaluation's noise. The
+calibration and the margins are in ``docs/experiments/learning-guard-maze2d.md``.
+"""
 from __future__ import annotations
 
-import json
-import math
+import statistics
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import pytest
-import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+SEEDS = (0, 1, 2)
+FRAMES = 1_000_000
+EVALUATION = {"eval_interval": 100_000, "eval_episodes": 50}
+LAST_EVALUATIONS = 3
+VARIANTS = {  # name -> overrides of the Maze2D recipe's defaults
+    "edail": {},
+    "frozen_d": {"disc_lr": 0.0},  # negative control: D keeps its random init, the reward carries no imitation
+    "bc": {"method": "bc"},  # the same demonstrations, supervised only
+}
+BAR_OF_EXPERT = 0.25  # the bar is at least this share of the expert's success rate ...
+BAR_OF_BC = 0.75  # ... and at least this share of BC's mean score on the same data
 
 
-def random_policy_returns(episodes: int, seed: int) -> torch.Tensor:
-    from edail_trl.envs import make_env
+def late_success(rows: list[dict]) -> float:
+    """Mean ``eval/success_rate`` of the last ``LAST_EVALUATIONS`` evaluation rows of a run.
 
-    env = make_env("hopper", seed=seed)
-    out = []
-    for _ in range(episodes):
-        td = env.rollout(1000, break_when_any_done=True)
-        out.append(td["next", "reward"].sum().item())
-    env.close()
-    return torch.tensor(out)
+    >>> late_success([{"eval/success_rate": s} for s in (0.0, 0.2, 0.4, 0.6)] + [{"frames": 5}])
+    0.4
+    """
+    evaluations = [row["eval/success_rate"] for row in rows if "eval/success_rate" in row]
+    if len(evaluations) < LAST_EVALUATIONS:
+        raise ValueError(f"{len(evaluations)} evaluations logged, the score needs {LAST_EVALUATIONS}")
+    return round(statistics.fmean(evaluations[-LAST_EVALUATIONS:]), 10)
+
+
+def success_bar(expert_success: float, bc_scores: list[float]) -> float:
+    """The guard's bar: ``max(BAR_OF_EXPERT * expert, BAR_OF_BC * mean(BC))``.
+
+    >>> success_bar(1.0, [0.4, 0.5, 0.6])
+    0.375
+    """
+    return max(BAR_OF_EXPERT * expert_success, BAR_OF_BC * statistics.fmean(bc_scores))
+
+
+def train_and_score(job: tuple[str, int, str]) -> float:
+    """Train one (variant, seed) run of the Maze2D recipe under ``output_dir`` and return its late success."""
+    import edail_maze2d
+    from edail_common import train
+    from plot_curves import read_rows
+
+    variant, seed, output_dir = job
+    cfg = edail_maze2d.CONFIG.replace(seed=seed, total_frames=FRAMES, output_dir=output_dir, logger="none",
+                                      progress=False, threads=1, run_name=f"{variant}_s{seed}",
+                                      **EVALUATION, **VARIANTS[variant])
+    train(cfg)
+    return late_success(read_rows(Path(output_dir) / cfg.name))
+
+
+def test_late_success_needs_enough_evaluations() -> None:
+    with pytest.raises(ValueError, match="2 evaluations logged, the score needs 3"):
+        late_success([{"eval/success_rate": 1.0}, {"eval/success_rate": 0.5}])
+
+
+def test_success_bar_takes_the_stricter_reference() -> None:
+    assert success_bar(1.0, [0.1, 0.2, 0.3]) == 0.25  # the expert's share binds: 0.25 > 0.75 * 0.2
+    assert success_bar(0.8, [0.4, 0.5, 0.6]) == pytest.approx(0.375)  # BC's share binds: 0.375 > 0.2
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(3600)
-def test_edail_hopper_return_rises_well_above_random(tmp_path: Path) -> None:
-    import edail_hopper
-    from edail_common import train
+@pytest.mark.timeout(5400)
+def test_maze2d_edail_clears_the_bar_and_a_frozen_discriminator_does_not(tmp_path: Path) -> None:
+    from edail_trl.data import read_demos
 
-    cfg = edail_hopper.CONFIG.replace(total_frames=150_000, eval_interval=0, eval_episodes=20,
-                              output_dir=str(tmp_path), logger="none", progress=False, disc_hidden=256)
-    result = train(cfg)
-    rows = [json.loads(l) for l in (tmp_path / cfg.name / "metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["eval/return"] == result["eval/return"]
-    random = random_policy_returns(20, seed=123)
-    # Guard: the learned policy's 20-episode mean must beat the random policy's mean by more than 5 standard
-    # errors of the random mean *and* by a factor of 3 (random Hopper returns are ~20 +- 15).
-    se = random.std().item() / math.sqrt(len(random))
-    assert result["eval/return"] > random.mean().item() + 5 * se
-    assert result["eval/return"] > 3 * random.mean().item(), (result, random.mean().item())
+    jobs = [(variant, seed, str(tmp_path)) for variant in VARIANTS for seed in SEEDS]
+    with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as pool:  # one run per core
+        scores = dict(zip(jobs, pool.map(train_and_score, jobs)))
+    by_variant = {v: [scores[(v, s, str(tmp_path))] for s in SEEDS] for v in VARIANTS}
+    expert = float(read_demos("maze2d")["expert_success"])
+    bar = success_bar(expert, by_variant["bc"])
+    report = f"bar {bar:.3f} (expert {expert:.3f}); per seed {by_variant}"
+    print(report)
+    assert statistics.fmean(by_variant["edail"]) >= bar, report
+    assert max(by_variant["frozen_d"]) < bar, report  # every control seed fails the bar EDAIL's mean clears
