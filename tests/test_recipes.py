@@ -124,6 +124,21 @@ def test_same_seed_same_metrics_and_another_seed_another_run(tmp_path: Path) -> 
         assert_same_state(final[c.run.output_dir], final[a.run.output_dir])
 
 
+def test_fetchpush_command_runs_the_tuned_preset_and_reference_undoes_it() -> None:
+    import edail_fetchpush
+    from edail_common.config import PRESETS
+
+    base, preset = edail_fetchpush.CONFIG, edail_fetchpush.PRESET
+    default = parse_args(base, [], preset=preset).flat()
+    assert preset == "tuned" and default["preset"] == "tuned"
+    assert {k: default[k] for k in PRESETS["tuned"]} == PRESETS["tuned"]  # e.g. num_envs 8, ppo_lr 3e-5
+    reference = parse_args(base, ["--preset", "reference"], preset=preset).flat()
+    assert reference == {**base.flat(), **PRESETS["reference"], "preset": "reference"}  # not stacked on tuned
+    assert (reference["num_envs"], reference["ppo_lr"], reference["bootstrap_truncation"]) == (32, 1e-4, False)
+    smoke = parse_args(base, ["--preset", "smoke", "--seed", "3"], preset=preset).flat()
+    assert smoke["num_envs"] == 2 and smoke["ppo_lr"] == 1e-4 and smoke["seed"] == 3
+
+
 def test_config_errors_name_the_field() -> None:
     with pytest.raises(ValueError, match="demo_fraction must be in \\(0, 1\\]"):
         Config.from_flat(demo_fraction=0.0)

@@ -412,9 +412,12 @@ def _explicit_flags(argv: list[str]) -> set[str]:
     return {tok[2:].split("=")[0].replace("-", "_") for tok in argv if tok.startswith("--")} & set(FLAT_FIELDS)
 
 
-def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = None) -> Config:
+def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = None,
+               preset: str | None = None) -> Config:
     """Override ``base`` from the command line: ``--preset smoke --seed 3 --total-frames 2e6``.
 
+    ``preset`` is the recipe's own default preset, applied when the command line names none (the FetchPush
+    recipe runs ``tuned`` unless given ``--preset reference``); a named preset replaces it, it does not stack.
     Precedence: recipe defaults < preset < explicit flags. With ``--resume`` the checkpoint's own config
     (which already holds its preset) replaces the first two; explicit flags still override. The parser is
     generated from :class:`Config` by ``tyro``; ``--help`` lists the flags by group.
@@ -429,7 +432,7 @@ def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = N
         # a stop point belongs to the invocation that set it, not to the run
         cfg = Config.from_saved(load_checkpoint(known.resume)["config"]).replace(stop_at_frames=0)
     else:
-        cfg = apply_preset(base, known.preset)
+        cfg = apply_preset(base, known.preset or preset)
     cfg = tyro.cli(Config, default=cfg, args=argv, prog=prog or Path(sys.argv[0]).name,
                    description=f"EDAIL recipe for task {base.task!r}", config=(tyro.conf.FlagConversionOff,))
     flat = cfg.flat()

@@ -67,4 +67,5 @@ def run_trial(config: dict[str, Any]) -> None:
     from .config import parse_args
     from .loop import train
 
-    train(parse_args(recipe.CONFIG, argv, prog=f"edail_{spec['task']}.py"), report=report)
+    train(parse_args(recipe.CONFIG, argv, prog=f"edail_{spec['task']}.py", preset=getattr(recipe, "PRESET", None)),
+          report=report)
