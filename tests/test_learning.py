@@ -32,13 +32,13 @@ BAR_OF_BC = 0.75  # ... and at least this share of BC's mean score on the same d
 def late_success(rows: list[dict]) -> float:
     """Mean ``eval/success_rate`` of the last ``LAST_EVALUATIONS`` evaluation rows of a run.
 
-    >>> late_success([{"eval/success_rate": s} for s in (0.0, 0.2, 0.4, 0.6)] + [{"frames": 5}])
-    0.4
+    >>> late_success([{"eval/success_rate": s} for s in (0.0, 0.25, 0.5, 0.75)] + [{"frames": 5}])
+    0.5
     """
     evaluations = [row["eval/success_rate"] for row in rows if "eval/success_rate" in row]
     if len(evaluations) < LAST_EVALUATIONS:
         raise ValueError(f"{len(evaluations)} evaluations logged, the score needs {LAST_EVALUATIONS}")
-    return round(statistics.fmean(evaluations[-LAST_EVALUATIONS:]), 10)
+    return statistics.fmean(evaluations[-LAST_EVALUATIONS:])
 
 
 def success_bar(expert_success: float, bc_scores: list[float]) -> float:
@@ -81,8 +81,8 @@ def test_maze2d_edail_clears_the_bar_and_a_frozen_discriminator_does_not(tmp_pat
 
     jobs = [(variant, seed, str(tmp_path)) for variant in VARIANTS for seed in SEEDS]
     with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as pool:  # one run per core
-        scores = dict(zip(jobs, pool.map(train_and_score, jobs)))
-    by_variant = {v: [scores[(v, s, str(tmp_path))] for s in SEEDS] for v in VARIANTS}
+        scores = dict(zip(((variant, seed) for variant, seed, _ in jobs), pool.map(train_and_score, jobs)))
+    by_variant = {v: [scores[(v, s)] for s in SEEDS] for v in VARIANTS}
     expert = float(read_demos("maze2d")["expert_success"])
     bar = success_bar(expert, by_variant["bc"])
     report = f"bar {bar:.3f} (expert {expert:.3f}); per seed {by_variant}"

@@ -11,9 +11,10 @@ from .loop import train
 
 
 def main(base: Config, argv: list[str] | None = None, preset: str | None = None) -> dict[str, float]:
-    """``train(parse_args(base, argv, preset=preset))`` (``preset``: the recipe's default preset); an :class:`~edail_trl.errors.InputError` (a bad value, name or file)
-    ends the program with ``<prog>: error: <message>`` on stderr and exit status 2, without a traceback.
-    Any other exception is a bug and keeps its traceback."""
+    """``train(parse_args(base, argv, preset=preset))``, ``preset`` being the recipe's default preset; an
+    :class:`~edail_trl.errors.InputError` (a bad value, name or file) ends the program with
+    ``<prog>: error: <message>`` on stderr and exit status 2, without a traceback. Any other exception is a bug
+    and keeps its traceback."""
     try:
         return train(parse_args(base, argv, preset=preset))
     except InputError as err:
