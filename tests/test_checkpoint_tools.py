@@ -23,6 +23,7 @@ from evaluate import main as evaluate_main
 from evaluate import summarise as summarise_evaluations
 from probes.action_sensitivity import main as action_sensitivity
 from probes.action_sensitivity import push_phase, shifted_logits
+from probes.exploratory import push_steps
 from probes.memorisation import mean_d, memorisation, split_demos
 from probes.normaliser_drift import drift
 from probes.push_failures import CLASSES, classify, rollout_raw, summarise
@@ -277,6 +278,18 @@ def test_push_phase_keeps_the_push() -> None:
     raw[:, 2], raw[:, 5] = torch.tensor([0.43, 0.55, 0.43]), torch.tensor([0.425, 0.425, 0.30])
     raw[:, 6:8] = torch.tensor([[0.04, 0.0], [0.04, 0.0], [0.04, 0.0]])
     assert push_phase(raw).tolist() == [True, False, False]  # gripper above the block; block off the table
+
+
+def test_push_steps_summarises_the_push_only() -> None:
+    raw = torch.zeros(4, 16)
+    raw[:, 2], raw[:, 5] = 0.43, torch.tensor([0.425, 0.425, 0.425, 0.30])  # the last block is off the table
+    raw[:, 6:8] = torch.tensor([[0.04, 0.0], [0.0, 0.05], [0.2, 0.0], [0.04, 0.0]])  # the third is 20 cm away
+    act = torch.tensor([[0.1, 9.0, 9.0], [0.3, 9.0, 9.0], [5.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    seen = []
+    line = push_steps("buffer", raw, act, lambda o, a: seen.append(len(o)) or 0.25)
+    # x actions 0.1 and 0.3: mean 0.2, sample std sqrt(0.02) = 0.141
+    assert line == "buffer: n 2, x action +0.200 ± 0.141, D 0.250" and seen == [2]
+    assert push_steps("agent", raw[2:], act[2:], lambda o, a: 1.0) == "agent: n 0"
 
 
 def test_action_sensitivity_runs_on_a_checkpoint(final_checkpoint: Path) -> None:

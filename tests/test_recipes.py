@@ -52,6 +52,7 @@ def test_main_command_smoke_writes_offline_wandb_run_and_checkpoint(tmp_path: Pa
     assert probe.returncode == 0, probe.stderr[-3000:]
     assert "with the block below the table" in probe.stdout and "expert subset: D 0." in probe.stdout
     assert "agent pairs 120, " in probe.stdout and "agent on-table: D 0." in probe.stdout
+    assert "push steps, with the checkpoint's D: expert subset: n " in probe.stdout
 
 
 @pytest.mark.parametrize("recipe", ["edail_maze2d", "edail_hopper", "edail_walker"])

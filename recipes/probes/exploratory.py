@@ -11,6 +11,9 @@ For the checkpoint of an EDAIL FetchPush run it prints:
 * D (each logit averaged over ``--draws`` (t, eps) draws) on the run's expert subset, on the buffer's
   off-table and on-table pairs and on the off-table and on-table pairs of the checkpoint's own policy
   (``--agent-envs`` envs × 60 steps, frozen normaliser), with the mean largest |normalised feature| of each set;
+* of the push steps in those sets (``probes.action_sensitivity.push_phase``: gripper at the block, block on the
+  table) their number, the sideways (x) action's mean ± std and D, which shows whether the buffer hands D the
+  policy's own way of pushing as positives;
 
 and the same D columns for every ``--score-with`` checkpoint (e.g. a DRAIL run, whose D never trained on
 exploratory positives), each with its own normaliser statistics. The buffer stores observations normalised with
@@ -25,6 +28,7 @@ from pathlib import Path
 import torch
 
 from edail_common.restore import draw_logits, restore_run
+from probes.action_sensitivity import push_phase
 
 from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
 
@@ -36,6 +40,17 @@ def mean_d(disc, obs: torch.Tensor, act: torch.Tensor, draws: int) -> float:
     if obs.shape[0] == 0:
         return float("nan")
     return torch.sigmoid(draw_logits(disc, obs, act, draws).mean(0)).mean().item()
+
+
+def push_steps(name: str, raw: torch.Tensor, act: torch.Tensor, d_of) -> str:
+    """``name: n N, x action mean ± std, D d`` over the push steps of raw observations ``raw``; ``d_of(obs,
+    act)`` scores them."""
+    keep = push_phase(raw)
+    if not keep.any():
+        return f"{name}: n 0"
+    x = act[keep, 0]
+    spread = x.std().item() if len(x) > 1 else float("nan")
+    return f"{name}: n {len(x)}, x action {x.mean():+.3f} ± {spread:.3f}, D {d_of(raw[keep], act[keep]):.3f}"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -75,12 +90,17 @@ def main(argv: list[str] | None = None) -> None:
               f"block below the table")
         sets |= {"agent off-table": (agent_obs[agent_off], agent_act[agent_off]),
                  "agent on-table": (agent_obs[~agent_off], agent_act[~agent_off])}
+    disc_own = run.discriminator(obs.shape[-1], act.shape[-1])
     for path in [args.checkpoint, *args.score_with]:
         other = run if path == args.checkpoint else restore_run(path)
-        disc = other.discriminator(obs.shape[-1], act.shape[-1])
+        disc = disc_own if other is run else other.discriminator(obs.shape[-1], act.shape[-1])
         mu, sd = other.vecnorm.loc["observation"].float(), other.vecnorm.scale["observation"].float()
         cells = []
         for name, (o, a) in sets.items():
             absmax = ((o - mu) / sd).abs().amax(-1).mean().item() if len(o) else float("nan")  # before the clip
             cells.append(f"{name}: D {mean_d(disc, other.normalise(o), a, args.draws):.3f}, max|z| {absmax:.1f}")
         print(f"  D of {path} ({other.cfg.method}): " + "; ".join(cells))
+    on_table = {name: pair for name, pair in sets.items() if "off-table" not in name}
+    print("  push steps, with the checkpoint's D: " + "; ".join(
+        push_steps(name, o, a, lambda o, a: mean_d(disc_own, run.normalise(o), a, args.draws))
+        for name, (o, a) in on_table.items()))
