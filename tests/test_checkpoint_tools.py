@@ -22,7 +22,7 @@ from evaluate import evaluate_checkpoint
 from evaluate import main as evaluate_main
 from evaluate import summarise as summarise_evaluations
 from probes.action_sensitivity import main as action_sensitivity
-from probes.action_sensitivity import push_phase, shifted_logits
+from probes.action_sensitivity import shifted_logits
 from probes.exploratory import push_steps
 from probes.memorisation import mean_d, memorisation, split_demos
 from probes.normaliser_drift import drift
@@ -32,6 +32,7 @@ from probes.support import probe as probe_support
 from probes.support import support_excess
 
 from edail_trl.data import load_demos, subset_demos
+from edail_trl.envs.fetch_push import push_phase
 from edail_trl.exploration import ExploratorySplit
 
 

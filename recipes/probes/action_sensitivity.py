@@ -23,11 +23,7 @@ import torch
 from edail_common.methods import METHODS
 from edail_common.restore import draw_logits, restore_run
 
-
-def push_phase(raw: torch.Tensor) -> torch.Tensor:
-    """FetchPush steps of the push: gripper at the block's height (±3 cm) and within 6 cm of it in xy, block on
-    the table (raw 16-d observations)."""
-    return ((raw[:, 2] - raw[:, 5]).abs() < 0.03) & (raw[:, 6:8].norm(dim=-1) < 0.06) & (raw[:, 5] > 0.41)
+from edail_trl.envs.fetch_push import push_phase
 
 
 @torch.no_grad()

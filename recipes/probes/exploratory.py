@@ -11,7 +11,7 @@ For the checkpoint of an EDAIL FetchPush run it prints:
 * D (each logit averaged over ``--draws`` (t, eps) draws) on the run's expert subset, on the buffer's
   off-table and on-table pairs and on the off-table and on-table pairs of the checkpoint's own policy
   (``--agent-envs`` envs × 60 steps, frozen normaliser), with the mean largest |normalised feature| of each set;
-* of the push steps in those sets (``probes.action_sensitivity.push_phase``: gripper at the block, block on the
+* of the push steps in those sets (``edail_trl.envs.fetch_push.push_phase``: gripper at the block, block on the
   table) their number, the sideways (x) action's mean ± std and D, which shows whether the buffer hands D the
   policy's own way of pushing as positives;
 
@@ -28,9 +28,8 @@ from pathlib import Path
 import torch
 
 from edail_common.restore import draw_logits, restore_run
-from probes.action_sensitivity import push_phase
 
-from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z
+from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z, push_phase
 
 BLOCK_Z, TABLE_Z = BLOCK_Z_INDEX, TABLE_TOP_Z  # the block's height entry; below the table top it fell off
 

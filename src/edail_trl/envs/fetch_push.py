@@ -178,6 +178,22 @@ def block_on_table(observation: torch.Tensor) -> torch.Tensor:
     return observation[..., BLOCK_Z_INDEX] >= TABLE_TOP_Z
 
 
+def push_phase(observation: torch.Tensor) -> torch.Tensor:
+    """``True`` on the steps of the push itself in raw (unnormalised) observations ``[..., F]``: the gripper at
+    the block's height (within 3 cm) and within 6 cm of it in xy (entries 6:8 are the block's position relative
+    to the gripper), with the block on the table (z above 0.41). The probes compare the push of a policy, an
+    exploratory buffer and the expert on these steps.
+
+    >>> import torch
+    >>> on, above = [0, 0, 0.43, 0, 0, 0.425, 0.04, 0], [0, 0, 0.55, 0, 0, 0.425, 0.04, 0]
+    >>> push_phase(torch.tensor([on, above]))
+    tensor([ True, False])
+    """
+    gripper_z, block_z = observation[..., 2], observation[..., BLOCK_Z_INDEX]
+    near = observation[..., 6:8].norm(dim=-1) < 0.06
+    return ((gripper_z - block_z).abs() < 0.03) & near & (block_z > 0.41)
+
+
 def _flat_drail(obs: dict) -> np.ndarray:
     # goal_prox EasyObsFetchWrapper: obs(25)+goal(3) -> [:-15] keeps the first 13 Fetch entries, + goal.
     return np.concatenate([obs["observation"][:13], obs["desired_goal"]]).astype(np.float32)
