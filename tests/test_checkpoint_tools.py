@@ -1,9 +1,10 @@
 """Tools that read a run's checkpoints: recipes/evaluate.py (more evaluation episodes),
-recipes/probes/normaliser_drift.py (what the observation statistics' drift does to the policy and D) and
+recipes/probes/normaliser_drift.py (what the observation statistics' drift does to the policy and D),
 recipes/probes/push_failures.py (how FetchPush episodes fail), recipes/probes/action_sensitivity.py (how
-sharply D scores an action change), recipes/probes/support.py (what the support gate would refuse) and
-recipes/probes/success_values.py (the critic's values where episodes succeed) and recipes/probes/memorisation.py (D on the
-expert pairs a run trained on against held-out ones)."""
+sharply D scores an action change), recipes/probes/support.py (what the support gate would refuse),
+recipes/probes/success_values.py (the critic's values where episodes succeed), recipes/probes/memorisation.py
+(D on the expert pairs a run trained on against held-out ones) and recipes/probes/buffer_ablation.py (D trained
+on with and without the exploratory positives)."""
 from __future__ import annotations
 
 import math
@@ -17,12 +18,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from edail_common import Config, train
 from edail_common.config import apply_preset
-from edail_common.restore import draw_logits, restore_run
+from edail_common.restore import draw_logits, restore_run, shifted_logits
 from evaluate import evaluate_checkpoint
 from evaluate import main as evaluate_main
 from evaluate import summarise as summarise_evaluations
 from probes.action_sensitivity import main as action_sensitivity
-from probes.action_sensitivity import shifted_logits
+from probes.buffer_ablation import main as buffer_ablation
 from probes.exploratory import push_steps
 from probes.memorisation import mean_d, memorisation, split_demos
 from probes.normaliser_drift import drift
@@ -397,3 +398,32 @@ def test_memorisation_probe_needs_held_out_pairs(final_checkpoint: Path) -> None
     ckpt["config"] = {**ckpt["config"], "demo_fraction": 1.0}
     with pytest.raises(ValueError, match="demo_fraction 1.0 leaves no held-out pair"):
         memorisation(ckpt, heldout=10)
+
+
+@pytest.fixture(scope="module")
+def buffered_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A FetchPush smoke run with tau_min = 0: every agent pair is exploratory, so its buffer is full."""
+    out = tmp_path_factory.mktemp("buffered")
+    cfg = apply_preset(Config.from_flat(task="fetchpush"), "smoke").replace(
+        output_dir=str(out), logger="none", progress=False, tau_min=0.0)
+    train(cfg)
+    return out / cfg.name / "final.pt"
+
+
+def test_buffer_ablation_copies_start_from_the_checkpoint_and_diverge(buffered_checkpoint: Path) -> None:
+    small = [str(buffered_checkpoint), "--agent-envs", "4", "--draws", "2"]
+    untrained = buffer_ablation(small + ["--updates", "0"])
+    assert [r["d"] for r in untrained] == ["checkpoint", "with", "without"]
+    keys = ("d_expert", "d_buffer", "d_policy_push", "d_policy_other_on_table")
+    for row in untrained[1:]:  # no update: both copies are the checkpoint's D, scored with the same draws
+        assert all(row[k] == untrained[0][k] or (math.isnan(row[k]) and math.isnan(untrained[0][k])) for k in keys)
+    assert 0.0 < untrained[0]["d_buffer"] < 1.0 and untrained[0]["policy_pairs"] == 240
+    trained = buffer_ablation(small + ["--updates", "3"])
+    with_buffer, without = trained[1], trained[2]
+    assert with_buffer["d_expert"] != without["d_expert"] and with_buffer["d_buffer"] != without["d_buffer"]
+    assert trained[0]["d_expert"] == untrained[0]["d_expert"]  # the checkpoint's own D is left as it was
+
+
+def test_buffer_ablation_rejects_negative_updates(buffered_checkpoint: Path) -> None:
+    with pytest.raises(SystemExit, match="--updates must be >= 0, got -1"):
+        buffer_ablation([str(buffered_checkpoint), "--updates", "-1"])

@@ -7,6 +7,7 @@ configuration, observation normaliser, discriminator, expert subset, exploratory
     obs, act = run.buffer_pairs()          # the exploratory buffer, as stored (normalised)
     obs, act = run.agent_pairs(envs=16, steps=60, seed=0)   # fresh pairs of the run's own policy
     logits = draw_logits(disc, obs, act, draws=8)           # [8, N]: one-draw logits of every pair
+    by_shift, noise = shifted_logits(disc, obs, act, dim=0, shifts=[0.2], draws=8)   # D's slope along action 0
 """
 from __future__ import annotations
 
@@ -119,6 +120,23 @@ def draw_logits(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, dra
     draws is :class:`edail_trl.DrawAveragedLogit`'s score, up to rounding."""
     td = TensorDict({OBS: obs, ACT: act}, batch_size=[obs.shape[0]])
     return torch.stack([disc(td.clone())["disc_logit"].squeeze(-1) for _ in range(draws)])
+
+
+@torch.no_grad()
+def shifted_logits(disc, obs: torch.Tensor, act: torch.Tensor, dim: int, shifts: list[float], draws: int,
+                   seed: int = 0) -> tuple[dict[float, float], float]:
+    """Mean logit of the pairs with ``act[:, dim] + shift`` for each shift (0 included), every variant with the
+    same draws; and the one-draw noise (std over draws per pair, averaged) of the unshifted pairs."""
+    out, noise = {}, float("nan")
+    for shift in sorted({0.0, *shifts}):
+        moved = act.clone()
+        moved[:, dim] += shift
+        torch.manual_seed(seed)  # the same (t, eps) draws for every shift
+        logits = draw_logits(disc, obs, moved, draws)
+        out[shift] = logits.mean().item()
+        if shift == 0.0:
+            noise = logits.std(dim=0).mean().item()
+    return out, noise
 
 
 def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,

@@ -21,26 +21,9 @@ from pathlib import Path
 import torch
 
 from edail_common.methods import METHODS
-from edail_common.restore import draw_logits, restore_run
+from edail_common.restore import restore_run, shifted_logits
 
 from edail_trl.envs.fetch_push import push_phase
-
-
-@torch.no_grad()
-def shifted_logits(disc, obs: torch.Tensor, act: torch.Tensor, dim: int, shifts: list[float], draws: int,
-                   seed: int = 0) -> tuple[dict[float, float], float]:
-    """Mean logit of the pairs with ``act[:, dim] + shift`` for each shift (0 included), every variant with the
-    same draws; and the one-draw noise (std over draws per pair, averaged) of the unshifted pairs."""
-    out, noise = {}, float("nan")
-    for shift in sorted({0.0, *shifts}):
-        moved = act.clone()
-        moved[:, dim] += shift
-        torch.manual_seed(seed)  # the same (t, eps) draws for every shift
-        logits = draw_logits(disc, obs, moved, draws)
-        out[shift] = logits.mean().item()
-        if shift == 0.0:
-            noise = logits.std(dim=0).mean().item()
-    return out, noise
 
 
 def main(argv: list[str] | None = None) -> dict:
