@@ -414,7 +414,7 @@ def test_buffer_ablation_copies_start_from_the_checkpoint_and_diverge(buffered_c
     small = [str(buffered_checkpoint), "--agent-envs", "4", "--draws", "2"]
     untrained = buffer_ablation(small + ["--updates", "0"])
     assert [r["d"] for r in untrained] == ["checkpoint", "with", "without"]
-    keys = ("d_expert", "d_buffer", "d_policy_push", "d_policy_other_on_table")
+    keys = ("d_expert", "d_buffer", "d_policy_push", "d_policy_other_on_table", "d_policy_off_table")
     for row in untrained[1:]:  # no update: both copies are the checkpoint's D, scored with the same draws
         assert all(row[k] == untrained[0][k] or (math.isnan(row[k]) and math.isnan(untrained[0][k])) for k in keys)
     assert 0.0 < untrained[0]["d_buffer"] < 1.0 and untrained[0]["policy_pairs"] == 240

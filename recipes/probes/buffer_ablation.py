@@ -10,11 +10,12 @@ checkpoint's policy (``--agent-envs`` envs × 60 steps, frozen normaliser) as th
 The buffer stays at the checkpoint's contents (the loop would refresh it from every rollout).
 
 For the checkpoint's D and for each copy it prints one JSON line: D (each logit averaged over ``--draws``
-(t, eps) draws, then over the pairs) on the expert subset, on the buffer, and on the policy's own steps with the
-block on the table, split into push steps (``edail_trl.envs.fetch_push.push_phase``) and the rest; and, on the
-policy's push steps, ``push_gain``: how much the mean logit rises when the sideways (x) action moves by
-``--shift`` towards the expert's mean push (the same draws for both, so the gain carries no draw noise), next to
-``one_draw_noise``, the noise of a one-draw logit that a per-step reward carries. If the exploratory positives
+(t, eps) draws, then over the pairs) on the expert subset, on the buffer, and on the policy's own steps: those
+with the block on the table, split into push steps (``edail_trl.envs.fetch_push.push_phase``) and the rest,
+and those with the block off the table; and, on the policy's push steps, ``push_gain``: how much the mean
+logit rises when the sideways (x) action moves by ``--shift`` towards the expert's mean push (the same draws
+for both, so the gain carries no draw noise), next to ``one_draw_noise``, the noise of a one-draw logit that a
+per-step reward carries. If the exploratory positives
 are what makes D score the policy's non-push steps like the expert's, ``without`` scores them lower than
 ``with`` does, and its ``push_gain`` is larger.
 """
@@ -90,7 +91,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     towards = torch.sign(raw_expert[ACT][expert_push, 0].mean() - act[pushing, 0].mean()).item() or 1.0
     sets = {"expert": (expert[OBS], expert[ACT]), "buffer": run.buffer_pairs(slot_order=True),
             "policy_push": (obs[pushing], act[pushing]),
-            "policy_other_on_table": (obs[on_table & ~pushing], act[on_table & ~pushing])}
+            "policy_other_on_table": (obs[on_table & ~pushing], act[on_table & ~pushing]),
+            "policy_off_table": (obs[~on_table], act[~on_table])}
     common = {"frames": run.frames, "policy_pairs": len(obs), "policy_push_steps": int(pushing.sum()),
               "policy_push_x": act[pushing, 0].mean().item() if pushing.any() else float("nan"),
               "shift": towards * args.shift, "updates": args.updates}
