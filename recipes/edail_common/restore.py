@@ -122,6 +122,13 @@ def draw_logits(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, dra
     return torch.stack([disc(td.clone())["disc_logit"].squeeze(-1) for _ in range(draws)])
 
 
+def averaged_d(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, draws: int) -> float:
+    """Mean over pairs of sigmoid(the pair's logit averaged over ``draws`` calls); NaN for no pairs."""
+    if obs.shape[0] == 0:
+        return float("nan")
+    return torch.sigmoid(draw_logits(disc, obs, act, draws).mean(0)).mean().item()
+
+
 @torch.no_grad()
 def shifted_logits(disc, obs: torch.Tensor, act: torch.Tensor, dim: int, shifts: list[float], draws: int,
                    seed: int = 0) -> tuple[dict[float, float], float]:

@@ -30,9 +30,9 @@ import torch
 from tensordict import TensorDict
 
 from edail_common.build import build_trainer
-from edail_common.restore import RestoredRun, draw_logits, restore_run, shifted_logits
+from edail_common.restore import RestoredRun, averaged_d, restore_run, shifted_logits
 
-from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z, push_phase
+from edail_trl.envs.fetch_push import block_on_table, push_phase
 
 OBS, ACT = "observation", "action"
 
@@ -57,8 +57,7 @@ def scores(disc: torch.nn.Module, sets: dict[str, tuple[torch.Tensor, torch.Tens
     out = {}
     for name, (obs, act) in sets.items():
         torch.manual_seed(seed)
-        out[f"d_{name}"] = (torch.sigmoid(draw_logits(disc, obs, act, draws).mean(0)).mean().item()
-                            if len(obs) else float("nan"))
+        out[f"d_{name}"] = averaged_d(disc, obs, act, draws)
     if len(push[0]):
         by_shift, noise = shifted_logits(disc, push[0], push[1], 0, [shift], draws, seed)
         out |= {"push_gain": by_shift[shift] - by_shift[0.0], "one_draw_noise": noise}
@@ -86,7 +85,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     obs, act = run.agent_pairs(args.agent_envs, 60, args.seed + 321)
     agent = TensorDict({OBS: obs, ACT: act}, batch_size=[len(obs)])
     raw = run.denormalise(obs)
-    pushing, on_table = push_phase(raw), raw[:, BLOCK_Z_INDEX] >= TABLE_TOP_Z
+    pushing, on_table = push_phase(raw), block_on_table(raw)
     expert_push = push_phase(raw_expert[OBS])
     towards = torch.sign(raw_expert[ACT][expert_push, 0].mean() - act[pushing, 0].mean()).item() or 1.0
     sets = {"expert": (expert[OBS], expert[ACT]), "buffer": run.buffer_pairs(slot_order=True),

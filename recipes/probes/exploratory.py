@@ -27,18 +27,11 @@ from pathlib import Path
 
 import torch
 
-from edail_common.restore import draw_logits, restore_run
+from edail_common.restore import averaged_d, restore_run
 
 from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z, push_phase
 
 BLOCK_Z, TABLE_Z = BLOCK_Z_INDEX, TABLE_TOP_Z  # the block's height entry; below the table top it fell off
-
-
-def mean_d(disc, obs: torch.Tensor, act: torch.Tensor, draws: int) -> float:
-    """Mean over pairs of sigmoid(logit averaged over ``draws`` calls)."""
-    if obs.shape[0] == 0:
-        return float("nan")
-    return torch.sigmoid(draw_logits(disc, obs, act, draws).mean(0)).mean().item()
 
 
 def push_steps(name: str, raw: torch.Tensor, act: torch.Tensor, d_of) -> str:
@@ -97,9 +90,9 @@ def main(argv: list[str] | None = None) -> None:
         cells = []
         for name, (o, a) in sets.items():
             absmax = ((o - mu) / sd).abs().amax(-1).mean().item() if len(o) else float("nan")  # before the clip
-            cells.append(f"{name}: D {mean_d(disc, other.normalise(o), a, args.draws):.3f}, max|z| {absmax:.1f}")
+            cells.append(f"{name}: D {averaged_d(disc, other.normalise(o), a, args.draws):.3f}, max|z| {absmax:.1f}")
         print(f"  D of {path} ({other.cfg.method}): " + "; ".join(cells))
     on_table = {name: pair for name, pair in sets.items() if "off-table" not in name}
     print("  push steps, with the checkpoint's D: " + "; ".join(
-        push_steps(name, o, a, lambda o, a: mean_d(disc_own, run.normalise(o), a, args.draws))
+        push_steps(name, o, a, lambda o, a: averaged_d(disc_own, run.normalise(o), a, args.draws))
         for name, (o, a) in on_table.items()))
