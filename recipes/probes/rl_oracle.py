@@ -4,8 +4,8 @@
         --output-dir runs/oracle --run-name ppo_success_fetchpush_s0
 
 An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
-``PPOUpdater`` (the task recipe's Table I values and every recipe flag: ``--seed``, ``--ppo-lr``,
-``--bootstrap-success``, ...) on the same training envs, normaliser and collector, but with no discriminator:
+``PPOUpdater`` (what the task's recipe command runs, its default ``PRESET`` included, and every recipe flag:
+``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success``, ...) on the same training envs, normaliser and collector, but with no discriminator:
 ``("next", "reward")`` is
 
 * ``success``: 1 on the step that reaches the goal, else 0 (a sparse oracle of the tasks that end at success);
@@ -46,9 +46,14 @@ def oracle_reward(batch, kind: str) -> torch.Tensor:
     raise ValueError(f"unknown oracle reward {kind!r}; valid: {', '.join(REWARDS)}")
 
 
-def recipe_config(task: str) -> Config:
-    """The ``CONFIG`` of ``recipes/edail_<task>.py``: the task's Table I values."""
-    return importlib.import_module(f"edail_{task}").CONFIG
+def recipe_defaults(task: str) -> tuple[Config, str | None]:
+    """``recipes/edail_<task>.py``'s ``CONFIG`` (the task's Table I values) and the ``PRESET`` its command runs.
+
+    >>> recipe_defaults("fetchpush")[1], recipe_defaults("maze2d")[1]
+    ('tuned', None)
+    """
+    recipe = importlib.import_module(f"edail_{task}")
+    return recipe.CONFIG, getattr(recipe, "PRESET", None)
 
 
 def run(cfg: Config, kind: str) -> dict[str, float]:
@@ -100,7 +105,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--task", default="fetchpush")
     p.add_argument("--reward", choices=REWARDS, default="success")
     args, rest = p.parse_known_args(argv)
-    cfg = parse_args(recipe_config(args.task), rest)
+    base, preset = recipe_defaults(args.task)
+    cfg = parse_args(base, rest, preset=preset)  # what `python recipes/edail_<task>.py` runs, flags on top
     if cfg.run.run_name is None:
         cfg = cfg.replace(run_name=f"ppo_{args.reward}_{cfg.task}_s{cfg.seed}")
     return run(cfg, args.reward)
