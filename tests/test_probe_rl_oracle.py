@@ -39,15 +39,15 @@ def test_probe_smoke_writes_recipe_metrics(tmp_path: Path) -> None:
     assert json.loads((run / "config.json").read_text())["oracle_reward"] == "success"
 
 
-
 @pytest.mark.parametrize("argv, preset", [([], "tuned"), (["--preset", "reference"], "reference")])
 def test_probe_trains_what_the_recipe_command_runs(monkeypatch, argv: list[str], preset: str) -> None:
     # edail_fetchpush.py runs PRESET = "tuned" unless told otherwise; the oracle must train that learner
     import probes.rl_oracle as rl_oracle
+    from edail_common.entry import recipe_defaults
 
     monkeypatch.setattr(rl_oracle, "run", lambda cfg, kind: cfg)
     cfg = rl_oracle.main(["--task", "fetchpush", *argv])
     assert cfg.preset == preset
-    base_lr = rl_oracle.recipe_defaults("fetchpush")[0].ppo.lr
+    base_lr = recipe_defaults("fetchpush")[0].ppo.lr
     assert base_lr != pytest.approx(3e-5)
     assert cfg.ppo.lr == pytest.approx(3e-5 if preset == "tuned" else base_lr)

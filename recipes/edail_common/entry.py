@@ -1,6 +1,7 @@
 """The recipes' command-line entry point: parse the flags, train, and report bad input as argparse does."""
 from __future__ import annotations
 
+import importlib
 import sys
 from pathlib import Path
 
@@ -8,6 +9,17 @@ from edail_trl.errors import InputError
 
 from .config import Config, parse_args
 from .loop import train
+
+
+def recipe_defaults(task: str) -> tuple[Config, str | None]:
+    """``recipes/edail_<task>.py``'s ``CONFIG`` (the task's Table I values) and the ``PRESET`` its command runs
+    (``None`` where it runs ``CONFIG`` as it is): what ``python recipes/edail_<task>.py`` trains without flags.
+
+    >>> recipe_defaults("fetchpush")[1], recipe_defaults("maze2d")[1]
+    ('tuned', None)
+    """
+    recipe = importlib.import_module(f"edail_{task}")
+    return recipe.CONFIG, getattr(recipe, "PRESET", None)
 
 
 def main(base: Config, argv: list[str] | None = None, preset: str | None = None) -> dict[str, float]:

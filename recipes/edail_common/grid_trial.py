@@ -10,7 +10,6 @@ machine, or a shared filesystem on a cluster).
 """
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import tempfile
@@ -63,9 +62,9 @@ def run_trial(config: dict[str, Any]) -> None:
         report(last_evaluation(run_dir) or {"frames": 0}, run_dir / "final.pt")
         return
     argv = list(spec["argv"]) + (["--resume", str(run_dir / "checkpoint.pt")] if state == "resume" else [])
-    recipe = importlib.import_module(f"edail_{spec['task']}")
     from .config import parse_args
+    from .entry import recipe_defaults
     from .loop import train
 
-    train(parse_args(recipe.CONFIG, argv, prog=f"edail_{spec['task']}.py", preset=getattr(recipe, "PRESET", None)),
-          report=report)
+    base, preset = recipe_defaults(spec["task"])
+    train(parse_args(base, argv, prog=f"edail_{spec['task']}.py", preset=preset), report=report)

@@ -29,9 +29,7 @@ import torch
 
 from edail_common.restore import averaged_d, restore_run
 
-from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, TABLE_TOP_Z, push_phase
-
-BLOCK_Z, TABLE_Z = BLOCK_Z_INDEX, TABLE_TOP_Z  # the block's height entry; below the table top it fell off
+from edail_trl.envs.fetch_push import BLOCK_Z_INDEX, block_on_table, push_phase
 
 
 def push_steps(name: str, raw: torch.Tensor, act: torch.Tensor, d_of) -> str:
@@ -58,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
 
     run = restore_run(args.checkpoint)
     if run.cfg.task != "fetchpush":
-        raise SystemExit(f"probes.exploratory: FetchPush runs only (entry {BLOCK_Z} is the block height), "
+        raise SystemExit(f"probes.exploratory: FetchPush runs only (entry {BLOCK_Z_INDEX} is the block height), "
                          f"got task {run.cfg.task!r}")
     loc = run.vecnorm.loc["observation"].float()
     obs, act = run.buffer_pairs(slot_order=True)  # the order the draws met the pairs in the recorded numbers
@@ -68,16 +66,16 @@ def main(argv: list[str] | None = None) -> None:
         obs = run.denormalise(obs)
     else:  # nothing selected yet (e.g. a smoke run)
         obs, act = expert["observation"][:0], expert["action"][:0]
-    off = obs[:, BLOCK_Z] < TABLE_Z
+    off = ~block_on_table(obs)
     print(f"{args.checkpoint}: {run.frames} frames; agent block height (normaliser mean) "
-          f"{loc[BLOCK_Z]:.3f}; buffer {n} pairs, {int(off.sum())} ({off.float().mean():.0%}) with the block "
+          f"{loc[BLOCK_Z_INDEX]:.3f}; buffer {n} pairs, {int(off.sum())} ({off.float().mean():.0%}) with the block "
           f"below the table")
     sets = {"expert subset": (expert["observation"], expert["action"]),
             "buffer off-table": (obs[off], act[off]), "buffer on-table": (obs[~off], act[~off])}
     if args.agent_envs:
         agent_obs, agent_act = run.agent_pairs(args.agent_envs, 60, args.seed + 321)
         agent_obs = run.denormalise(agent_obs)
-        agent_off = agent_obs[:, BLOCK_Z] < TABLE_Z
+        agent_off = ~block_on_table(agent_obs)
         print(f"  agent pairs {len(agent_obs)}, {int(agent_off.sum())} ({agent_off.float().mean():.0%}) with the "
               f"block below the table")
         sets |= {"agent off-table": (agent_obs[agent_off], agent_act[agent_off]),

@@ -5,7 +5,8 @@
 
 An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
 ``PPOUpdater`` (what the task's recipe command runs, its default ``PRESET`` included, and every recipe flag:
-``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success``, ...) on the same training envs, normaliser and collector, but with no discriminator:
+``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success``, ...) on the same training envs, normaliser
+and collector, but with no discriminator:
 ``("next", "reward")`` is
 
 * ``success``: 1 on the step that reaches the goal, else 0 (a sparse oracle of the tasks that end at success);
@@ -18,7 +19,6 @@ It writes ``<output-dir>/<run-name>/metrics.jsonl`` with the recipe's ``train/``
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import time
 from pathlib import Path
@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 
 from edail_common.config import Config, parse_args
+from edail_common.entry import recipe_defaults
 from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,
                                 reseed_collector)
 from edail_common.loop import episode_stats, evaluate_now
@@ -44,16 +45,6 @@ def oracle_reward(batch, kind: str) -> torch.Tensor:
     if kind == "dense":
         return batch["next", "reward"].clone()
     raise ValueError(f"unknown oracle reward {kind!r}; valid: {', '.join(REWARDS)}")
-
-
-def recipe_defaults(task: str) -> tuple[Config, str | None]:
-    """``recipes/edail_<task>.py``'s ``CONFIG`` (the task's Table I values) and the ``PRESET`` its command runs.
-
-    >>> recipe_defaults("fetchpush")[1], recipe_defaults("maze2d")[1]
-    ('tuned', None)
-    """
-    recipe = importlib.import_module(f"edail_{task}")
-    return recipe.CONFIG, getattr(recipe, "PRESET", None)
 
 
 def run(cfg: Config, kind: str) -> dict[str, float]:
