@@ -33,11 +33,10 @@ from torchrl.envs import RenameTransform
 from edail_common.evaluation import first_episodes
 from edail_common.restore import frozen_policy_env, restore_run
 
-from edail_trl.envs.fetch_push import TABLE_TOP_Z
+from edail_trl.envs.fetch_push import block_on_table
 
 GRIP, BLOCK, REL, GOAL = slice(0, 3), slice(3, 6), slice(6, 9), slice(13, 16)  # the 16-d DRAIL observation
 CLASSES = ("success", "fell", "untouched", "away", "short")
-TABLE_Z = TABLE_TOP_Z  # the block rests at z = 0.425; below 0.40 it left the table
 
 
 def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -57,7 +56,7 @@ def classify(raw: torch.Tensor, success: torch.Tensor) -> dict[str, torch.Tensor
     dist = (block_xy - goal[:, None]).norm(dim=-1)
     final = dist[:, -1]
     moved = (block_xy[:, -1] - block0).norm(dim=-1)
-    fell = raw[:, -1, BLOCK][:, 2] < TABLE_Z
+    fell = ~block_on_table(raw[:, -1])  # the episode's last state
     label = torch.full_like(final, CLASSES.index("short"), dtype=torch.long)
     label[final >= start] = CLASSES.index("away")
     label[moved < 0.01] = CLASSES.index("untouched")
