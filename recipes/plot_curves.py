@@ -1,6 +1,7 @@
 """Fig. 3-style learning curves (mean +- std over seeds) from one or more runs' ``metrics.jsonl``.
 
     python recipes/plot_curves.py runs/edail_fetchpush_0.01_s* --metric eval/success_rate --out curve.png
+    python recipes/plot_curves.py runs/edail_fetchpush_0.01_s* --per-seed --reference 0.8467 --out curve.png
 
 Runs are grouped by their name without the ``_s<seed>`` tag; each group is one line with a band.
 """
@@ -77,7 +78,24 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 100) ->
     return grid, values.mean(0), values.std(0)
 
 
-def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None) -> None:
+def draw(ax, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]], *, per_seed: bool = False,
+         reference: float | None = None, reference_label: str = "paper") -> None:
+    """Onto ``ax``: per group its mean over seeds with a +-std band; with ``per_seed`` also each seed's own
+    curve, thin and in the group's colour (a mean hides whether seeds differ in level or in timing); with
+    ``reference`` a dashed horizontal line at that value (a paper's figure)."""
+    for name, curves in sorted(groups.items()):
+        grid, mean, std = aggregate(curves)
+        (line,) = ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+        ax.fill_between(grid, mean - std, mean + std, alpha=0.25, color=line.get_color())
+        if per_seed:
+            for frames, values in curves:
+                ax.plot(frames, values, color=line.get_color(), linewidth=0.6, alpha=0.5)
+    if reference is not None:
+        ax.axhline(reference, color="black", linestyle="--", linewidth=1, label=f"{reference_label} ({reference:g})")
+
+
+def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None, *, per_seed: bool = False,
+         reference: float | None = None, reference_label: str = "paper") -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -86,10 +104,7 @@ def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None)
     for run in run_dirs:
         groups[group_name(run)].append(read_curve(run, metric))
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name, curves in sorted(groups.items()):
-        grid, mean, std = aggregate(curves)
-        ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' * (len(curves) > 1)})")
-        ax.fill_between(grid, mean - std, mean + std, alpha=0.25)
+    draw(ax, groups, per_seed=per_seed, reference=reference, reference_label=reference_label)
     save_figure(fig, ax, out, ylabel=metric, title=title or metric)
 
 
@@ -114,8 +129,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--metric", default="eval/success_rate")
     parser.add_argument("--out", type=Path, default=Path("curve.png"))
     parser.add_argument("--title", default=None)
+    parser.add_argument("--per-seed", action="store_true", help="also draw each seed's curve, thin")
+    parser.add_argument("--reference", type=float, default=None,
+                        help="a dashed line at this value, e.g. the paper's 0.8467 for FetchPush 1 %%")
+    parser.add_argument("--reference-label", default="paper")
     args = parser.parse_args(argv)
-    plot(args.runs, args.metric, args.out, args.title)
+    plot(args.runs, args.metric, args.out, args.title, per_seed=args.per_seed, reference=args.reference,
+         reference_label=args.reference_label)
     print(f"wrote {args.out}")
 
 

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -375,6 +376,28 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_s3_bootsucc_5e6") == "edail_fetchpush_0.01_bootsucc_5e6"
     assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_smoke_s1") == "edail_fetchpush_0.01_smoke"
 
+
+
+def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seeds = [(np.array([0.0, 10.0]), np.array([0.0, 1.0])), (np.array([0.0, 10.0]), np.array([0.0, 0.5]))]
+    fig, ax = plt.subplots()
+    plot_curves.draw(ax, {"edail": seeds}, per_seed=True, reference=0.8467)
+    mean, seed0, seed1, paper = ax.get_lines()
+    assert mean.get_ydata()[-1] == pytest.approx(0.75) and mean.get_label() == "edail (2 seeds)"
+    assert seed0.get_ydata().tolist() == [0.0, 1.0] and seed1.get_color() == mean.get_color()
+    assert paper.get_label() == "paper (0.8467)" and list(paper.get_ydata()) == [0.8467, 0.8467]
+    assert len(ax.collections) == 1  # one +-std band for the one group
+    plt.close(fig)
+    run = tmp_path / "edail_fetchpush_0.01_s0"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text("".join(json.dumps({"frames": f, "eval/success_rate": v}) + "\n"
+                                               for f, v in [(0, 0.0), (5, 0.5)]))
+    plot_curves.main([str(run), "--per-seed", "--reference", "0.8467", "--out", str(tmp_path / "c.png")])
+    assert (tmp_path / "c.png").stat().st_size > 1000
 
 def test_window_means_docstring_example_runs():
     import doctest
