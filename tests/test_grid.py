@@ -377,7 +377,6 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_smoke_s1") == "edail_fetchpush_0.01_smoke"
 
 
-
 def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
     import matplotlib
     matplotlib.use("Agg")
@@ -398,6 +397,7 @@ def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
                                                for f, v in [(0, 0.0), (5, 0.5)]))
     plot_curves.main([str(run), "--per-seed", "--reference", "0.8467", "--out", str(tmp_path / "c.png")])
     assert (tmp_path / "c.png").stat().st_size > 1000
+
 
 def test_window_means_docstring_example_runs():
     import doctest
