@@ -18,6 +18,7 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 
 import aggregate
+import compare_logs
 import grid
 import plot_curves
 import window_means
@@ -420,3 +421,37 @@ def test_window_means_errors_name_the_problem(tmp_path):
     (tmp_path / "train.log").write_text("UserWarning: something\n" + json.dumps({"frames": 1}) + "\n")
     with pytest.raises(ValueError, match=r"train.log:1 is not a JSON row of a metrics log \(Expecting value\)"):
         window_means.read_rows(tmp_path / "train.log")
+
+
+# ---- where two logs part ----------------------------------------------------------------------------------------
+
+def test_compare_logs_finds_where_two_runs_part_on_their_shared_metrics(tmp_path, capsys):
+    nan = float("nan")
+    base = [{"frames": 8, "m": 0.5, "train/success_rate": nan, "time/fps": 300.0},
+            {"frames": 16, "m": 0.7, "train/success_rate": 0.1, "time/fps": 310.0},
+            {"frames": 24, "m": 0.9, "train/success_rate": 0.2, "time/fps": 320.0}]
+    # a rerun: other timings, one more metric (newer code), and from the third row other values
+    rerun = [{**r, "time/fps": 400.0, "disc/new": 1.0} for r in base]
+    rerun[2] = {**rerun[2], "m": 0.8, "train/success_rate": 0.3}
+    for name, rows in (("a", base), ("b", rerun)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    a, b = compare_logs.read_rows(tmp_path / "a"), compare_logs.read_rows(tmp_path / "b")
+    assert compare_logs.shared_prefix(a, b) == 2  # NaN equals NaN, time/* and the extra metric left out
+    assert compare_logs.shared_prefix(a, b, ignore=()) == 0  # with the timings compared, the first row differs
+    line = compare_logs.main([str(tmp_path / "a"), str(tmp_path / "b")])
+    assert line == ("2 identical rows of 3 and 3, to 16 frames; they part at row 2 (24 / 24 frames: m, "
+                    "train/success_rate); not compared, in one log only: disc/new")
+    assert line in capsys.readouterr().out
+    assert compare_logs.report(a[:2], b) == ("2 identical rows of 2 and 3, to 16 frames; the shorter log ends there; "
+                                             "not compared, in one log only: disc/new")
+    assert compare_logs.report(a, a) == "3 identical rows of 3 and 3, to 24 frames; the logs are identical"
+    with pytest.raises(ValueError, match=r"a log is empty \(0 and 3 rows\)"):
+        compare_logs.report([], a)
+
+
+def test_compare_logs_docstring_example_runs():
+    import doctest
+
+    result = doctest.testmod(compare_logs)
+    assert result.attempted > 0 and result.failed == 0
