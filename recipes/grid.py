@@ -114,9 +114,23 @@ def experiment_dir(output_dir: Path, trials: list[Trial], name: str | None = Non
     return Path(output_dir).expanduser().absolute() / (name or f"tune_{digest}")
 
 
+def tune_record_readable(experiment: Path) -> bool:
+    """Whether the newest ``experiment_state-*.json`` of a Tune record parses. Tune rewrites it in place, so
+    a grid killed while Tune was writing it leaves an empty file, and restoring that fails."""
+    states = sorted(experiment.glob("experiment_state-*.json"))
+    if not states:
+        return False
+    try:
+        json.loads(states[-1].read_text())
+    except (OSError, ValueError):
+        return False
+    return True
+
+
 def restorable(experiment: Path, trials: list[Trial]) -> bool:
     """Whether ``experiment`` holds this grid's Tune record (then it is restored); another grid there is an
-    error rather than a silent mix."""
+    error rather than a silent mix. An unreadable record is moved aside and the grid starts afresh, which
+    loses nothing: every trial resumes from its own run directory's ``checkpoint.pt``."""
     from ray import tune
 
     if not tune.Tuner.can_restore(str(experiment)):
@@ -124,6 +138,14 @@ def restorable(experiment: Path, trials: list[Trial]) -> bool:
     plan_file = experiment / "grid_plan.json"
     if not plan_file.exists() or json.loads(plan_file.read_text()) != [asdict(t) for t in trials]:
         raise SystemExit(f"{experiment} holds another grid; give another --name (or none)")
+    if not tune_record_readable(experiment):
+        aside, n = experiment.with_name(f"{experiment.name}.unreadable"), 1
+        while aside.exists():
+            aside, n = experiment.with_name(f"{experiment.name}.unreadable{n}"), n + 1
+        experiment.rename(aside)
+        print(f"[grid] {experiment}: its Tune record is unreadable (killed while Tune wrote it), moved to "
+              f"{aside.name}; starting afresh, each trial from its own checkpoint", flush=True)
+        return False
     return True
 
 

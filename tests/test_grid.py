@@ -214,6 +214,35 @@ def test_grid_trains_two_smoke_trials_on_ray_tune_and_never_reruns_them(tmp_path
         grid.main(_grid(out, "--name", record.name, seeds=("5",))[2:])
 
 
+def test_an_unreadable_tune_record_is_moved_aside_and_the_grid_starts_afresh(tmp_path, capsys):
+    """A kill while Tune rewrites its experiment state leaves the file empty; restoring it would fail on the
+    missing trials, so the record goes aside (nothing is lost: the trials resume from their run dirs)."""
+    from dataclasses import asdict
+
+    trials = grid.plan(["maze2d"], ["edail"], [0.01], [0, 1], total_frames=10, output_dir=tmp_path)
+    record = grid.experiment_dir(tmp_path, trials)
+
+    def write_record(state: str) -> None:
+        record.mkdir()
+        (record / "tuner.pkl").write_bytes(b"Tune's own pickle")  # what Tuner.can_restore looks for
+        (record / "grid_plan.json").write_text(json.dumps([asdict(t) for t in trials]))
+        (record / "experiment_state-2026-01-01_00-00-00.json").write_text('{"trial_data": []}')
+        (record / "experiment_state-2026-01-01_00-00-09.json").write_text(state)  # the newest is the one read
+
+    write_record('{"trial_data": []}')
+    assert grid.tune_record_readable(record) and grid.restorable(record, trials)
+    (record / "experiment_state-2026-01-01_00-00-09.json").write_text("")  # killed mid-write
+    assert not grid.tune_record_readable(record)
+    assert not grid.restorable(record, trials) and not record.exists()
+    assert (tmp_path / f"{record.name}.unreadable" / "tuner.pkl").exists()
+    assert f"{record.name}.unreadable; starting afresh, each trial from its own checkpoint" in capsys.readouterr().out
+    write_record("{")  # a second one goes beside the first, never over it
+    assert not grid.restorable(record, trials) and (tmp_path / f"{record.name}.unreadable1").is_dir()
+    record.mkdir()
+    (record / "tuner.pkl").write_bytes(b"")
+    assert not grid.tune_record_readable(record)  # no experiment state written yet
+
+
 @pytest.mark.timeout(600)
 def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
     """SIGKILL to the whole grid (driver, Ray, workers: a crashed node) once both runs have a checkpoint; the
