@@ -25,11 +25,14 @@ def comparable(row: dict, keys: set[str]) -> str:
     return json.dumps({k: row.get(k) for k in sorted(keys)})
 
 
+def metric_names(rows: list[dict], ignore: tuple[str, ...] = WALL_CLOCK_PREFIXES) -> set[str]:
+    """The metrics a log has somewhere, without those starting with ``ignore`` (wall-clock timings)."""
+    return {k for row in rows for k in row if not k.startswith(ignore)}
+
+
 def compared_keys(a: list[dict], b: list[dict], ignore: tuple[str, ...] = WALL_CLOCK_PREFIXES) -> set[str]:
-    """The metrics both logs have somewhere, without those starting with ``ignore`` (wall-clock timings)."""
-    def names(rows: list[dict]) -> set[str]:
-        return {k for row in rows for k in row if not k.startswith(ignore)}
-    return names(a) & names(b)
+    """The metrics both logs have somewhere, ``ignore`` aside."""
+    return metric_names(a, ignore) & metric_names(b, ignore)
 
 
 def shared_prefix(a: list[dict], b: list[dict], ignore: tuple[str, ...] = WALL_CLOCK_PREFIXES) -> int:
@@ -64,7 +67,7 @@ def report(a: list[dict], b: list[dict], ignore: tuple[str, ...] = WALL_CLOCK_PR
         parted = [k for k in sorted(keys) if json.dumps(a[n].get(k)) != json.dumps(b[n].get(k))]
         shown = ", ".join(parted[:3]) + (f" and {len(parted) - 3} more" if len(parted) > 3 else "")
         line += f"; they part at row {n} ({a[n].get('frames')} / {b[n].get('frames')} frames: {shown})"
-    only = sorted((compared_keys(a, a, ignore) | compared_keys(b, b, ignore)) - keys)
+    only = sorted((metric_names(a, ignore) | metric_names(b, ignore)) - keys)
     if only:
         line += f"; not compared, in one log only: {', '.join(only)}"
     return line
