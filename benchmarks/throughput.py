@@ -191,11 +191,11 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
             if kind.endswith("-before"):
                 comps.ppo.update, saved = ppo_update, comps.ppo.update
                 try:
-                    imitation_update(cfg, comps, batch, expert, vecnorm)
+                    imitation_update(cfg, comps, batch, expert, vecnorm, batch.numel())
                 finally:
                     comps.ppo.update = saved
             else:
-                imitation_update(cfg, comps, batch, expert, vecnorm)
+                imitation_update(cfg, comps, batch, expert, vecnorm, batch.numel())
     collector = make_collector(cfg, train_env, comps.actor, vecnorm)
     try:
         reseed_collector(cfg, collector, cfg.seed, running=False)

@@ -282,7 +282,7 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
         expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
         constant = lambda value: lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), value))  # noqa: E731
         comps.disc, comps.scorer = constant(10.0), constant(-10.0)  # the loss keeps the real discriminator
-        imitation_update(cfg, comps, batch, expert, env_vecnorm(env))
+        imitation_update(cfg, comps, batch, expert, env_vecnorm(env), batch.numel())
     finally:
         env.close()
     assert batch["exploratory"].all()
@@ -306,7 +306,7 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
         expert = TensorDict(observation=(first * scale + loc).expand(64, 16).clone(), action=torch.zeros(64, 3),
                             batch_size=[64])
         comps.disc = lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), 10.0))
-        imitation_update(cfg, comps, batch, expert, vecnorm)
+        imitation_update(cfg, comps, batch, expert, vecnorm, batch.numel())
     finally:
         env.close()
     inside = ((batch["observation"] - first).abs() <= 0.5 + 1e-4).all(-1, keepdim=True)
@@ -341,7 +341,7 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
         batch["observation"][..., BLOCK_Z_INDEX][fallen] = z.float()
         comps.disc = lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), 10.0))
         expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
-        imitation_update(cfg, comps, batch, expert, vecnorm)
+        imitation_update(cfg, comps, batch, expert, vecnorm, batch.numel())
     finally:
         env.close()
     assert torch.equal(batch["exploratory"].squeeze(-1), ~fallen)
@@ -473,7 +473,7 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """With ``bootstrap_success_until`` the updates of batches that reach that many frames use the reference's
     terminals: the smoke run's two 512-frame batches, switched at 1024 frames."""
-    from edail_common.loop import bootstraps_success
+    from edail_common.build import Components
     from edail_trl.ppo import PPOUpdater
 
     seen = []
@@ -482,7 +482,7 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
                                                                    real(self, batch))[1])
     train(smoke(tmp_path, bootstrap_success=True, bootstrap_success_until=1024))
     assert seen == [True, False]
-    assert [bootstraps_success(Config.from_flat(bootstrap_success=b, bootstrap_success_until=u), f)
+    assert [Components(*[None] * 7, bootstrap_success=b, bootstrap_success_until=u).bootstraps_success(f)
             for b, u, f in [(True, 0, 10**9), (False, 0, 1), (True, 100, 99), (True, 100, 100)]] == [
         True, False, True, False]
     with pytest.raises(ValueError, match="bootstrap_success_until must be >= 0 frames, got -1"):

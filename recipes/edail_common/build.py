@@ -11,6 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
 
+from edail_trl import denormalize_observation
 from edail_trl.data import load_demos, subset_demos
 from edail_trl.discriminators import DrawAveragedLogit
 from edail_trl.envs import admissible_rule, make_env, task_spec
@@ -43,10 +44,38 @@ class Components:
     ppo: PPOUpdater
     scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
     admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
+    bootstrap_success: bool | str = False  # PPOUpdater.bootstrap_success of --bootstrap-success ...
+    bootstrap_success_until: int = 0  # ... until this many frames (0: for the whole run)
 
     @property
     def split(self) -> ExploratorySplit:
         return self.trainer.split
+
+    def split_batch(self, batch: TensorDictBase, expert: TensorDictBase, vecnorm: VecNormV2) -> None:
+        """Step 4's exploratory split of a D-scored ``batch`` (normalised observations), with the admission
+        options the split was built with: the support box of the ``expert`` pairs (normalised with the same
+        statistics) and the task's admissibility rule, which reads raw observations (``vecnorm`` inverts)."""
+        if self.split.support_margin is not None:
+            self.split.update_support(expert[OBS])
+        if self.admissible is not None:
+            batch.set(ADMISSIBLE, self.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
+        self.split(batch)
+
+    def ppo_update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
+        """Step 5: PPO on ``batch``, the update that brings the run to ``frames``; successes are bootstrapped as
+        ``bootstrap_success`` says until ``bootstrap_success_until`` frames, not from then on."""
+        self.ppo.bootstrap_success = self.bootstraps_success(frames)
+        return self.ppo.update(batch)
+
+    def bootstraps_success(self, frames: int) -> bool | str:
+        """``PPOUpdater.bootstrap_success`` of the update that brings the run to ``frames``.
+
+        >>> comps = Components(*[None] * 7, bootstrap_success=True, bootstrap_success_until=8192)
+        >>> [comps.bootstraps_success(f) for f in (4096, 8192)]
+        [True, False]
+        """
+        until = self.bootstrap_success_until
+        return False if until and frames >= until else self.bootstrap_success
 
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
@@ -106,7 +135,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) 
     ppo = build_ppo(cfg, actor, critic)
     draws = cfg.research.reward_draws
     scorer = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else disc
-    return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible)
+    return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible,
+                      cfg.research.bootstrap_success, cfg.research.bootstrap_success_until)
 
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,

@@ -1,13 +1,20 @@
 """Evaluation on separate envs: the first episode of each env, with the training normaliser frozen."""
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from edail_trl.normalization import StableVecNorm
+
+from .build import EVAL_SEED_OFFSET
+from .config import Config
 
 
 def first_episodes(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
@@ -53,3 +60,17 @@ def evaluate(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool 
             lengths[new] = nxt["step_count"].reshape(n)[new].float()
     return {"success_rate": success.mean().item(), "return": returns.mean().item(),
             "episode_length": lengths.mean().item()}
+
+
+def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm: StableVecNorm,
+                 vecnorm: StableVecNorm, frames: int) -> dict[str, float]:
+    """``eval/success_rate``, ``eval/return``, ``eval/episode_length`` of ``actor`` at ``frames``, with a frozen
+    snapshot of the training statistics. Depends only on (seed, frames, policy): it runs in a forked RNG, so
+    it never shifts the training stream, and a resumed run evaluates exactly as the uninterrupted one."""
+    eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
+    eval_vecnorm.freeze()
+    eval_env.set_seed(cfg.seed + EVAL_SEED_OFFSET + frames)
+    with torch.random.fork_rng():
+        torch.manual_seed(cfg.seed + frames)
+        result = evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic)
+    return {f"eval/{k}": v for k, v in result.items()}

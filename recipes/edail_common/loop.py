@@ -12,30 +12,22 @@ One iteration, top to bottom:
 """
 from __future__ import annotations
 
-import copy
-import json
-import math
-import signal
 import time
-from pathlib import Path
-from typing import Any, Callable
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import TransformedEnv, VecNormV2
+from torchrl.envs import VecNormV2
 
-from edail_trl import denormalize_observation, normalize_observation
+from edail_trl import normalize_observation
 from edail_trl.data import demo_path, load_demos, validate_demos
-from edail_trl.normalization import StableVecNorm
 
 from .bc_trainer import train_bc
-from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, EVAL_SEED_OFFSET, OBS, Components, build_components,
-                    close_collector, expert_pairs, load_vecnorm_state, make_collector, make_envs, reseed_collector)
+from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
+                    expert_pairs, make_collector, make_envs, reseed_collector)
 from .config import Config
-from .evaluation import evaluate
+from .evaluation import evaluate_now
 from .methods import METHODS, apply_method
-from .run_io import (MetricsRecord, close_logger, export_policy, load_checkpoint, log_metrics, make_logger,
-                     save_checkpoint)
+from .run_control import Report, RunControl
 
 
 def episode_stats(batch: TensorDictBase) -> dict[str, float]:
@@ -74,23 +66,12 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase) -> dict[st
             "disc/expert_obs_absmax": absmax(expert[OBS]).mean().item()}
 
 
-def bootstraps_success(cfg: Config, frames: int) -> bool | str:
-    """How the PPO update of the batch that brings the run to ``frames`` treats successes
-    (``PPOUpdater.bootstrap_success``): ``cfg.research.bootstrap_success`` until
-    ``cfg.research.bootstrap_success_until`` frames (0: for the whole run), ``False`` from then on.
-
-    >>> bootstraps_success(Config.from_flat(bootstrap_success=True, bootstrap_success_until=8192), 8192)
-    False
-    """
-    until = cfg.research.bootstrap_success_until
-    return False if until and frames >= until else cfg.research.bootstrap_success
-
-
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
-                     vecnorm: VecNormV2) -> tuple[dict[str, float], dict[str, float]]:
-    """Steps 2-5 of one iteration on a collected ``batch`` (modified in place: ``disc_logit``, the split's
-    mask, the IL reward). Returns the metrics and the phase timings (``time/disc_s``, ``time/reward_s``,
-    ``time/ppo_s``). Shared by :func:`train` and ``benchmarks/throughput.py``."""
+                     vecnorm: VecNormV2, frames: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Steps 2-5 of one iteration on a collected ``batch`` that brings the run to ``frames`` (modified in place:
+    ``disc_logit``, the split's mask, the IL reward). Returns the metrics and the phase timings
+    (``time/disc_s``, ``time/reward_s``, ``time/ppo_s``). Shared by :func:`train` and
+    ``benchmarks/throughput.py``."""
     t1 = time.perf_counter()
     # 2-3. discriminator update, tau; expert pairs normalised with the live statistics, as the agent's are
     expert = normalize_observation(expert.select(OBS, ACT), vecnorm, clip=cfg.env.obs_clip or None)
@@ -101,52 +82,38 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     with torch.no_grad():
         comps.disc(batch)
         if cfg.edail.exploratory:
-            if comps.split.support_margin is not None:  # the expert set's box, in this batch's normalised units
-                comps.split.update_support(expert[OBS])
-            if comps.admissible is not None:  # the task's rule reads raw observations
-                batch.set(ADMISSIBLE, comps.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
-            comps.split(batch)
+            comps.split_batch(batch, expert, vecnorm)
             metrics.update(exploratory_extent(batch, expert))
         if comps.scorer is not comps.disc:
             comps.scorer(batch)
         comps.reward(batch)
     t3 = time.perf_counter()
     # 5. PPO
-    metrics.update({f"ppo/{k}": v for k, v in comps.ppo.update(batch).items()})
+    metrics.update({f"ppo/{k}": v for k, v in comps.ppo_update(batch, frames).items()})
     t4 = time.perf_counter()
     return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
 
 
-def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm: StableVecNorm,
-                 vecnorm: StableVecNorm, frames: int) -> dict[str, float]:
-    """``eval/success_rate``, ``eval/return``, ``eval/episode_length`` of ``actor`` at ``frames``, with a frozen
-    snapshot of the training statistics. Depends only on (seed, frames, policy): it runs in a forked RNG, so
-    it never shifts the training stream, and a resumed run evaluates exactly as the uninterrupted one."""
-    eval_vecnorm.load_state_dict(copy.deepcopy(vecnorm.state_dict()))  # a snapshot: workers may be stepping
-    eval_vecnorm.freeze()
-    eval_env.set_seed(cfg.seed + EVAL_SEED_OFFSET + frames)
-    with torch.random.fork_rng():
-        torch.manual_seed(cfg.seed + frames)
-        result = evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic)
-    return {f"eval/{k}": v for k, v in result.items()}
-
-
-Report = Callable[[dict[str, float], Path | None], None]  # see train()
+def iteration_metrics(cfg: Config, batch: TensorDictBase, comps: Components) -> dict[str, float]:
+    """What step 6 logs of a batch after the update: its training episodes, D on it, the split, the reward."""
+    exploratory = cfg.edail.exploratory
+    return {**episode_stats(batch),
+            "disc/buffer_size": float(len(comps.split)),
+            "disc/exploratory_fraction": batch["exploratory"].float().mean().item() if exploratory else 0.0,
+            "disc/d_batch": torch.sigmoid(batch["disc_logit"]).mean().item(),
+            **({"disc/inadmissible_fraction": 1.0 - batch[ADMISSIBLE].float().mean().item()}
+               if exploratory and comps.admissible is not None else {}),
+            "reward/mean": batch["next", "reward"].mean().item(),
+            "reward/std": batch["next", "reward"].std().item()}
 
 
 def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
     """Train with ``cfg``; returns the last evaluation's metrics.
 
-    ``report(metrics, checkpoint)``, if given, is called after every evaluation with ``frames`` and the
-    evaluation's ``eval/*`` values, and with the path of the checkpoint written since the previous call (or
-    None): what a hyper-parameter search needs to compare and stop runs (``recipes/grid.py`` reports it to
-    Ray Tune). BC calls it once, with its final evaluation at 0 frames."""
+    ``report(metrics, checkpoint)``, if given, is called after every evaluation (see
+    :class:`~edail_common.run_control.RunControl`); BC calls it once, with its final evaluation at 0 frames."""
     cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
-    method = METHODS[cfg.method]
-    run_dir = Path(cfg.run.output_dir) / cfg.name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(cfg.flat(), indent=1))
-    ckpt = load_checkpoint(cfg.run.resume) if cfg.run.resume else None
+    run = RunControl(cfg, report)  # the run's directory, config.json, the checkpoint to resume from
 
     # --- seeding ---------------------------------------------------------------------------------------
     torch.manual_seed(cfg.seed)
@@ -164,168 +131,46 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
     if expert.batch_size[0] < cfg.disc.batch_size:
         print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc.batch_size}: "
               "expert batches are drawn with replacement")
-    if method.trainer == "bc":  # supervised only: the training envs were needed just to validate the demos
+    if METHODS[cfg.method].trainer == "bc":  # supervised only: the training envs were needed just to validate
         train_env.close()
         eval_env.close()
-        result = train_bc(cfg, run_dir, expert)
+        result = train_bc(cfg, run.dir, expert)
         if report is not None:
-            report({"frames": 0, **result}, run_dir / "final.pt")
+            report({"frames": 0, **result}, run.dir / "final.pt")
         return result
 
     # --- components ----------------------------------------------------------------------------------
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
-    actor, split = comps.actor, comps.split
-    stateful = comps.stateful()
-
-    frames, iteration = 0, 0
-    collector = make_collector(cfg, train_env, actor, vecnorm)
-    if ckpt is not None:
-        for key, obj in stateful.items():
-            obj.load_state_dict(ckpt[key])
-        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
-        frames, iteration = ckpt["frames"], ckpt["iteration"]
+    collector = make_collector(cfg, train_env, comps.actor, vecnorm)
+    run.resume(comps.stateful(), vecnorm)
     # Env states are not checkpointed: a resumed run starts fresh episodes, seeded from the checkpoint
     # boundary. With reset_at_checkpoint the uninterrupted run does the same at every boundary, so that a
     # resumed run collects exactly what it collects (docs/recipes.md); the reference never resets.
-    boundary = frames // cfg.run.checkpoint_interval if cfg.run.checkpoint_interval else 0
-    reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=False)
-    if ckpt is not None:
-        torch.set_rng_state(ckpt["rng"])
-
-    logger = make_logger(cfg, run_dir)
-    record = MetricsRecord(run_dir / "metrics.jsonl", resume_frames=frames if ckpt else None)
-    bar = _progress(cfg, frames)
-    last_eval: dict[str, float] = {}
-    last_eval_frames = -1
-    unreported: Path | None = None  # the latest checkpoint written since the last report
-    next_eval = (frames // cfg.run.eval_interval + 1) * cfg.run.eval_interval if cfg.run.eval_interval else None
-
-    def checkpoint(path: Path) -> None:
-        state = {key: obj.state_dict() for key, obj in stateful.items()}
-        state.update(vecnorm=vecnorm.state_dict(), frames=frames, iteration=iteration,
-                     rng=torch.get_rng_state(), config=cfg.flat())
-        save_checkpoint(path, state)
-
-    def stop_nonfinite(what: str) -> None:
-        checkpoint(run_dir / "nonfinite.pt")
-        raise FloatingPointError(f"non-finite {what} at {frames} frames; state saved to "
-                                 f"{run_dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
-
-    def run_eval() -> dict[str, float]:
-        return evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
-
-    stop = GracefulStop()  # Ctrl-C / SIGTERM: finish the iteration, checkpoint, exit cleanly
-
-    def stopping() -> bool:  # asked to stop, or at the --stop-at-frames point
-        return stop.requested or bool(cfg.run.stop_at_frames and frames >= cfg.run.stop_at_frames)
+    reseed_collector(cfg, collector, cfg.seed + run.boundary * ENV_SEED_STRIDE, running=False)
+    run.restore_rng()
+    run.start(comps.stateful(), vecnorm,
+              evaluate=lambda frames: evaluate_now(cfg, comps.actor, eval_env, eval_vecnorm, vecnorm, frames))
 
     try:
-        collector_iter = iter(collector)
-        while frames < cfg.total_frames and not stopping():
+        batches = iter(collector)
+        while run.running():
             # 1. collect
             t0 = time.perf_counter()
-            batch = next(collector_iter)
-            frames += batch.numel()
-            iteration += 1
+            batch = next(batches)
+            run.count(batch.numel())
             t1 = time.perf_counter()
-            if not all(torch.isfinite(batch[k]).all() for k in (OBS, ACT)):  # before it reaches D, GAE, PPO
-                stop_nonfinite("observation or action collected")
+            run.check_finite(batch, (OBS, ACT))  # before it reaches D, GAE, PPO
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
-            comps.ppo.bootstrap_success = bootstraps_success(cfg, frames)
-            metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm)
+            metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm, run.frames)
             t4 = time.perf_counter()
-            bad = [k for k, v in metrics.items() if k.startswith(("disc/loss", "ppo/loss")) and not math.isfinite(v)]
-            if bad:  # stop before a broken state can overwrite checkpoint.pt
-                stop_nonfinite(", ".join(bad))
-            # 6. log / eval / checkpoint
-            d = torch.sigmoid(batch["disc_logit"])
-            metrics.update(episode_stats(batch))
-            metrics.update({"disc/buffer_size": float(len(split)),
-                            "disc/exploratory_fraction": batch["exploratory"].float().mean().item()
-                            if cfg.edail.exploratory else 0.0,
-                            "disc/d_batch": d.mean().item(),
-                            **({"disc/inadmissible_fraction": 1.0 - batch[ADMISSIBLE].float().mean().item()}
-                               if cfg.edail.exploratory and cfg.research.explore_admissible else {}),
-                            "reward/mean": batch["next", "reward"].mean().item(),
-                            "reward/std": batch["next", "reward"].std().item(),
-                            "time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
-            if next_eval is not None and frames >= next_eval:
-                last_eval, last_eval_frames = run_eval(), frames
-                metrics.update(last_eval)
-                next_eval += cfg.run.eval_interval
-            log_metrics(logger, record, metrics, frames)
-            if cfg.run.checkpoint_interval and frames // cfg.run.checkpoint_interval > boundary:
-                boundary = frames // cfg.run.checkpoint_interval
-                checkpoint(run_dir / "checkpoint.pt")
-                unreported = run_dir / "checkpoint.pt"
-                if cfg.run.keep_checkpoints:
-                    checkpoint(run_dir / f"checkpoint_{frames}.pt")
-                if cfg.research.reset_at_checkpoint:
-                    reseed_collector(cfg, collector, cfg.seed + boundary * ENV_SEED_STRIDE, running=True)
-            if report is not None and last_eval_frames == frames:
-                report({"frames": frames, **last_eval}, unreported)
-                unreported = None
-            _advance(bar, batch.numel(), metrics, last_eval)
-        if stopping() and frames < cfg.total_frames:
-            checkpoint(run_dir / "checkpoint.pt")
-            if report is not None and last_eval and last_eval_frames != frames:  # the newer checkpoint
-                report({"frames": last_eval_frames, **last_eval}, run_dir / "checkpoint.pt")
-            how = "interrupted" if stop.requested else "stopped"
-            print(f"{how} at {frames} frames; resume with --resume {run_dir / 'checkpoint.pt'}")
-            return last_eval
-        final_eval = last_eval_frames != frames
-        if final_eval:  # always end with an evaluation of the final policy
-            last_eval = run_eval()
-            log_metrics(logger, record, last_eval, frames)
-        checkpoint(run_dir / "final.pt")
-        export_policy(load_checkpoint(run_dir / "final.pt"), run_dir / "policy.pt")  # actor + frozen statistics
-        if report is not None and final_eval:  # (an evaluation at the last iteration was reported above)
-            report({"frames": frames, **last_eval}, run_dir / "final.pt")
+            run.check_losses(metrics)  # stop before a broken state can overwrite checkpoint.pt
+            # 6. log / evaluate / checkpoint
+            metrics.update(iteration_metrics(cfg, batch, comps))
+            metrics.update({"time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
+            if run.end_iteration(metrics, batch.numel()):  # a checkpoint boundary, and envs reset there
+                reseed_collector(cfg, collector, cfg.seed + run.boundary * ENV_SEED_STRIDE, running=True)
+        return run.finish()
     finally:
-        stop.restore()
-        if bar is not None:
-            bar.close()
+        run.close()
         close_collector(collector)
         eval_env.close()
-        close_logger(logger, run_dir)
-    return last_eval
-
-
-class GracefulStop:
-    """First SIGINT/SIGTERM asks the loop to stop after the current iteration; a second one interrupts."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = {}
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._previous[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread: leave the default handlers
-                pass
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def restore(self) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-
-def _progress(cfg: Config, frames: int) -> Any:
-    if not cfg.run.progress:
-        return None
-    from tqdm.auto import tqdm
-    return tqdm(total=cfg.total_frames, initial=frames, unit="frame", dynamic_ncols=True, desc=cfg.name)
-
-
-def _advance(bar: Any, n: int, metrics: dict[str, float], last_eval: dict[str, float]) -> None:
-    if bar is None:
-        return
-    post = {"fps": f"{metrics['time/fps']:.0f}"}
-    if "eval/success_rate" in last_eval:
-        post["eval_success"] = f"{last_eval['eval/success_rate']:.2f}"
-        post["eval_return"] = f"{last_eval['eval/return']:.1f}"
-    bar.set_postfix(post, refresh=False)
-    bar.update(n)

@@ -28,7 +28,8 @@ from edail_common.config import Config, parse_args
 from edail_common.entry import recipe_defaults
 from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,
                                 reseed_collector)
-from edail_common.loop import episode_stats, evaluate_now
+from edail_common.evaluation import evaluate_now
+from edail_common.loop import episode_stats
 from edail_common.run_io import MetricsRecord, log_metrics
 
 from edail_trl.policies import make_actor_critic
