@@ -20,19 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plot_curves import aggregate, read_curve, read_rows, save_figure
-
-RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
-
-
-def task_metric(task: str) -> str:
-    """The evaluation metric a task is judged by: ``eval/return`` for Hopper and Walker, else success.
-
-    >>> task_metric("walker"), task_metric("fetchpush")
-    ('eval/return', 'eval/success_rate')
-    """
-    return "eval/return" if task in RETURN_TASKS else "eval/success_rate"
-
+from run_logs import RETURN_TASKS, aggregate, read_curve, read_rows, save_figure, task_metric
 
 DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
 

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from plot_curves import read_rows
+from run_logs import read_rows
 
 WALL_CLOCK_PREFIXES = ("time/",)
 

@@ -26,8 +26,7 @@ import argparse
 import math
 from pathlib import Path
 
-from plot_curves import read_rows, run_name
-from window_means import window_means
+from run_logs import read_rows, run_name, window_means
 
 LAST_WINDOW = {"d_expert": "disc/d_expert", "d_agent": "disc/d_agent", "d_exploratory": "disc/d_exploratory",
                "entropy": "ppo/entropy", "value_loss": "ppo/loss_critic", "buffer": "disc/buffer_size"}

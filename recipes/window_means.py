@@ -11,29 +11,9 @@ docs/results.md are computed.
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
-from plot_curves import read_rows, run_name
-
-
-def window_means(rows: list[dict], metric: str, window: float) -> dict[int, float]:
-    """``{k: mean of metric over the rows with k*window <= frames < (k+1)*window}``, NaNs skipped.
-
-    >>> rows = [{"frames": 0, "m": 1.0}, {"frames": 5, "m": 3.0}, {"frames": 10, "m": float("nan")},
-    ...         {"frames": 12, "m": 4.0}, {"frames": 25}]
-    >>> window_means(rows, "m", 10)
-    {0: 2.0, 1: 4.0}
-    """
-    if window <= 0:
-        raise ValueError(f"window must be positive, got {window}")
-    sums: dict[int, list[float]] = {}
-    for row in rows:
-        value = row.get(metric)
-        if value is None or (isinstance(value, float) and math.isnan(value)):
-            continue
-        sums.setdefault(int(row["frames"] // window), []).append(float(value))
-    return {k: sum(v) / len(v) for k, v in sorted(sums.items())}
+from run_logs import read_rows, run_name, window_means
 
 
 def markdown_table(runs: list[tuple[str, dict[int, float]]], window: float, scale: float, digits: int) -> str:

@@ -21,6 +21,7 @@ import aggregate
 import compare_logs
 import grid
 import plot_curves
+import run_logs
 import window_means
 from edail_common.config import Config
 from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec
@@ -391,20 +392,20 @@ def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsy
     with gzip.open(tmp_path / "b" / "metrics.jsonl.gz", "wt") as f:
         f.write(text + json.dumps({"frames": 420, "train/success_rate": 1.0}) + "\n")
     # window 0: mean(0.0, 0.1) (NaN skipped); window 1: mean(0.3, 0.5); the eval row has no train metric
-    assert window_means.window_means(window_means.read_rows(tmp_path / "a"), "train/success_rate", 200) == \
+    assert run_logs.window_means(run_logs.read_rows(tmp_path / "a"), "train/success_rate", 200) == \
         pytest.approx({0: 0.05, 1: 0.4})
     table = window_means.main([str(tmp_path / "a"), str(tmp_path / "b" / "metrics.jsonl.gz"), "--window", "200"])
     assert table.splitlines()[0] == "| run | 0–0.0002M | 0.0002–0.0004M | 0.0004–0.0006M |"
     assert "| a | 5.0 | 40.0 | – |" in table and "| b | 5.0 | 40.0 | 100.0 |" in table
     assert table in capsys.readouterr().out
-    frames, values = plot_curves.read_curve(tmp_path / "b", "train/success_rate")  # the curves read .gz too
+    frames, values = run_logs.read_curve(tmp_path / "b", "train/success_rate")  # the curves read .gz too
     assert frames.tolist() == [0, 150, 199, 250, 390, 420] and values[-1] == 1.0
     (tmp_path / "edail_maze2d_0.01_s2").mkdir()
     (tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl").write_text(text)
-    assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2") == "edail_maze2d_0.01"
-    assert plot_curves.group_name(tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl") == "edail_maze2d_0.01"
-    assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_s3_bootsucc_5e6") == "edail_fetchpush_0.01_bootsucc_5e6"
-    assert plot_curves.group_name(tmp_path / "edail_fetchpush_0.01_smoke_s1") == "edail_fetchpush_0.01_smoke"
+    assert run_logs.group_name(tmp_path / "edail_maze2d_0.01_s2") == "edail_maze2d_0.01"
+    assert run_logs.group_name(tmp_path / "edail_maze2d_0.01_s2" / "metrics.jsonl") == "edail_maze2d_0.01"
+    assert run_logs.group_name(tmp_path / "edail_fetchpush_0.01_s3_bootsucc_5e6") == "edail_fetchpush_0.01_bootsucc_5e6"
+    assert run_logs.group_name(tmp_path / "edail_fetchpush_0.01_smoke_s1") == "edail_fetchpush_0.01_smoke"
 
 
 def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
@@ -414,7 +415,7 @@ def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
 
     seeds = [(np.array([0.0, 10.0]), np.array([0.0, 1.0])), (np.array([0.0, 10.0]), np.array([0.0, 0.5]))]
     fig, ax = plt.subplots()
-    plot_curves.draw(ax, {"edail": seeds}, per_seed=True, reference=0.8467)
+    run_logs.draw(ax, {"edail": seeds}, per_seed=True, reference=0.8467)
     mean, seed0, seed1, paper = ax.get_lines()
     assert mean.get_ydata()[-1] == pytest.approx(0.75) and mean.get_label() == "edail (2 seeds)"
     assert seed0.get_ydata().tolist() == [0.0, 1.0] and seed1.get_color() == mean.get_color()
@@ -429,28 +430,30 @@ def test_curves_draw_mean_band_each_seed_and_the_reference(tmp_path):
     assert (tmp_path / "c.png").stat().st_size > 1000
 
 
-def test_window_means_docstring_example_runs():
+@pytest.mark.parametrize("module", ["rows", "reference"])
+def test_run_logs_examples_run(module: str) -> None:
     import doctest
+    import importlib
 
-    result = doctest.testmod(window_means)
+    result = doctest.testmod(importlib.import_module(f"run_logs.{module}"))
     assert result.attempted > 0 and result.failed == 0
 
 
 def test_window_means_errors_name_the_problem(tmp_path):
     with pytest.raises(FileNotFoundError,
                        match=r"holds neither metrics.jsonl\(.gz\) nor a reference run's ref_log.jsonl\(.gz\)"):
-        window_means.read_rows(tmp_path)
+        run_logs.read_rows(tmp_path)
     with pytest.raises(ValueError, match="window must be positive, got 0"):
-        window_means.window_means([], "m", 0)
+        run_logs.window_means([], "m", 0)
     (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "disc/d_expert": 0.5, "train/x": 1.0}) + "\n")
     with pytest.raises(ValueError, match="no run logged the metric 'disc/size'; their disc/ metrics: disc/d_expert$"):
         window_means.main([str(tmp_path), "--metric", "disc/size"])
     # a live run's half-written last row is skipped; anything else that is not JSON is an error naming the line
     (tmp_path / "metrics.jsonl").write_text(json.dumps({"frames": 1, "m": 0.5}) + "\n" + '{"frames": 2, "m"')
-    assert window_means.read_rows(tmp_path) == [{"frames": 1, "m": 0.5}]
+    assert run_logs.read_rows(tmp_path) == [{"frames": 1, "m": 0.5}]
     (tmp_path / "train.log").write_text("UserWarning: something\n" + json.dumps({"frames": 1}) + "\n")
     with pytest.raises(ValueError, match=r"train.log:1 is not a JSON row of a metrics log \(Expecting value\)"):
-        window_means.read_rows(tmp_path / "train.log")
+        run_logs.read_rows(tmp_path / "train.log")
 
 
 # ---- where two logs part ----------------------------------------------------------------------------------------

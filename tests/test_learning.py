@@ -54,7 +54,7 @@ def train_and_score(job: tuple[str, int, str]) -> float:
     """Train one (variant, seed) run of the Maze2D recipe under ``output_dir`` and return its late success."""
     import edail_maze2d
     from edail_common import train
-    from plot_curves import read_rows
+    from run_logs import read_rows
 
     variant, seed, output_dir = job
     cfg = edail_maze2d.CONFIG.replace(seed=seed, total_frames=FRAMES, output_dir=output_dir, logger="none",

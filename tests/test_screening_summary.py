@@ -63,12 +63,8 @@ def test_a_reference_run_reads_in_our_metric_names(tmp_path: Path) -> None:
 
 
 def test_success_over_the_last_100_episodes_spans_iterations() -> None:
-    import doctest
+    from run_logs.reference import with_success_last_episodes
 
-    import reference_log
-    from reference_log import with_success_last_episodes
-
-    assert doctest.testmod(reference_log).failed == 0
     rows = [{"frames": 1, "train/success_rate": 0.0, "train/episodes": 50},
             {"frames": 2, "train/success_rate": float("nan"), "train/episodes": 0},  # no episode ended
             {"frames": 3, "train/success_rate": 1.0, "train/episodes": 40},

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from aggregate import task_metric  # the results table's metric is the one a grid compares
+from run_logs import task_metric  # the results table's metric is the one a grid compares
 
 
 def run_state(run_dir: Path) -> str:
@@ -28,7 +28,7 @@ def run_state(run_dir: Path) -> str:
 
 def last_evaluation(run_dir: Path) -> dict[str, float]:
     """``frames`` and the ``eval/*`` values of the last evaluation in ``run_dir/metrics.jsonl`` ({} if none)."""
-    from plot_curves import read_rows
+    from run_logs import read_rows
 
     evals = [row for row in read_rows(run_dir) if any(k.startswith("eval/") for k in row)]
     if not evals:

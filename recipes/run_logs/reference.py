@@ -3,7 +3,7 @@
 The authors' code logs its own keys (``expert_disc_val``, ``dist_entropy``, ...) once per update; the harness adds
 the update index, the frame count and what the reference computes but never logs (``shim_*``). Converted,
 a reference run reads like one of ours in every log tool (``screening_summary.py``, ``window_means.py``,
-``plot_curves.py``, ``compare_logs.py``): :func:`plot_curves.read_rows` converts a ``ref_log.jsonl`` it is given.
+``plot_curves.py``, ``compare_logs.py``): :func:`run_logs.read_rows` converts a ``ref_log.jsonl`` it is given.
 
 What each name means on the reference side (``edail/edail.py`` lines at dcb2649):
 
