@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from edail_common.config import COLLECTORS, apply_preset  # noqa: E402
 from edail_common.loop import train  # noqa: E402
-from throughput import recipe_config  # noqa: E402
+from edail_common.entry import recipe_defaults  # noqa: E402
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--preset", default=None, help="config preset ('smoke' for a quick check)")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    base = apply_preset(recipe_config(args.task), args.preset)
+    base = apply_preset(recipe_defaults(args.task)[0], args.preset)
     with tempfile.TemporaryDirectory(prefix="edail_memory_") as out:
         fpb = base.env.frames_per_batch
         cfg = base.replace(task=args.task, total_frames=args.frames, collector=args.collector,

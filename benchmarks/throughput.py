@@ -26,8 +26,6 @@ docs/benchmarks.md: the machine this ran on was shared with training runs, so wa
 from __future__ import annotations
 
 import argparse
-import functools
-import importlib
 import json
 import os
 import platform
@@ -47,6 +45,7 @@ from edail_common.build import (  # noqa: E402
     obs_norm_options, reseed_collector, train_env_options,
 )
 from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
+from edail_common.entry import recipe_defaults  # noqa: E402
 from edail_common.loop import imitation_update  # noqa: E402
 from edail_common.methods import apply_method  # noqa: E402
 from edail_trl.envs import make_gym_env  # noqa: E402
@@ -55,13 +54,10 @@ _CLK = os.sysconf("SC_CLK_TCK")
 
 
 # ----------------------------------------------------------------------------------------------- helpers
-@functools.lru_cache(maxsize=4)
 def recipe_config(task: str) -> Config:
-    """The task's recipe config (``recipes/edail_<task>.py``), else ``Config.from_flat(task=task)``."""
-    try:
-        return importlib.import_module(f"edail_{task.replace('-', '_')}").CONFIG
-    except ModuleNotFoundError:
-        return Config.from_flat(task=task)
+    """The task's recipe config: ``CONFIG`` of ``recipes/edail_<task>.py`` (what its command trains without a
+    preset)."""
+    return recipe_defaults(task.replace("-", "_"))[0]
 
 
 def proc_cpu_seconds(pid: int) -> float:

@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from edail_common.run_io import export_policy, load_checkpoint
+from edail_common.restore import export_policy
+from edail_common.run_io import load_checkpoint
 
 
 def main(argv: list[str] | None = None) -> Path:

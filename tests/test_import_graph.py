@@ -1,4 +1,5 @@
-"""The library's import graph has no cycle, and the library never imports recipe code."""
+"""The import graphs have no cycle: the library's, and the whole project's (library, recipes, benchmarks, with
+imports inside functions counted); the library never imports recipe code; no module imports a script."""
 from __future__ import annotations
 
 import ast
@@ -70,3 +71,94 @@ def test_no_sys_path_edits_in_recipes_or_tests() -> None:
     for path in [*RECIPES.rglob("*.py"), *(root / "tests").glob("*.py")]:
         if path.name != "test_import_graph.py":
             assert "sys.path.insert" not in path.read_text(), path
+
+
+# ------------------------------------------------------------------------------------------ the whole project
+ROOT = SRC.parents[1]
+BENCHMARKS = ROOT / "benchmarks"
+# where a module's imports are looked up: a script's folder is on the path first, then recipes/ (benchmarks add
+# it; the tests' pythonpath has it) and the installed library
+SEARCH = {"src": [SRC.parent], "recipes": [RECIPES, SRC.parent], "benchmarks": [BENCHMARKS, RECIPES, SRC.parent],
+          "reference_code": [BENCHMARKS / "reference_code", RECIPES, SRC.parent]}
+
+
+def project_files() -> dict[Path, list[Path]]:
+    """Every project module (but the tests), with the folders its imports resolve in."""
+    out = {p: SEARCH["src"] for p in SRC.rglob("*.py")}
+    out |= {p: SEARCH["recipes"] for p in RECIPES.rglob("*.py")}
+    out |= {p: SEARCH["benchmarks"] for p in BENCHMARKS.glob("*.py")}
+    out |= {p: SEARCH["reference_code"] for p in (BENCHMARKS / "reference_code").rglob("*.py")}
+    return out
+
+
+def resolve(name: str, roots: list[Path]) -> Path | None:
+    """The file that ``import name`` loads from the first of ``roots`` that has it (None: not project code)."""
+    for root in roots:
+        base = root.joinpath(*name.split("."))
+        for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+            if candidate.is_file():
+                return candidate
+    return None
+
+
+def all_imports(path: Path, roots: list[Path]) -> set[Path]:
+    """The project files ``path`` imports anywhere in its body (module level and inside functions)."""
+    package = path.parent
+    out: set[Path] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names: list[tuple[str, list[Path]]] = []
+        if isinstance(node, ast.Import):
+            names = [(a.name, roots) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: from the package's folder up
+                base = package
+                for _ in range(node.level - 1):
+                    base = base.parent
+                stem = [node.module] if node.module else []
+                names = [(".".join([*stem, a.name]) if stem else a.name, [base]) for a in node.names]
+                names += [(node.module, [base])] if node.module else []
+            else:
+                names = [(node.module, roots), *((f"{node.module}.{a.name}", roots) for a in node.names)]
+        for name, where in names:
+            found = resolve(name, where)
+            if found is not None and found != path:
+                out.add(found)
+    return out
+
+
+def project_graph() -> dict[Path, set[Path]]:
+    files = project_files()
+    graph = {p: all_imports(p, roots) for p, roots in files.items()}
+    # a package's __init__ is imported with each of its modules: an edge to a package's own __init__ is not a cycle
+    return {p: {d for d in deps if not (d.name == "__init__.py" and d.parent in p.parents)} for p, deps in graph.items()}
+
+
+def test_the_project_has_no_import_cycle_not_even_inside_functions() -> None:
+    graph = project_graph()
+    state: dict[Path, int] = {}
+    short = lambda p: str(p.relative_to(ROOT))  # noqa: E731
+
+    def visit(m: Path, path: list[Path]) -> None:
+        state[m] = 1
+        for d in sorted(graph.get(m, ())):
+            assert state.get(d) != 1, "import cycle: " + " -> ".join(map(short, [*path, m, d]))
+            if d not in state:
+                visit(d, [*path, m])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+
+
+def is_script(path: Path) -> bool:
+    """A command of recipes/ or benchmarks/ (the library's ``python -m`` modules are modules first)."""
+    return SRC not in path.parents and 'if __name__ == "__main__"' in path.read_text()
+
+
+def test_no_module_imports_a_script() -> None:
+    """Scripts share code through support modules (``edail_common``, ``run_logs``, the library); a recipe's
+    ``CONFIG`` is read through ``edail_common.entry.recipe_defaults``."""
+    for path, deps in project_graph().items():
+        scripts = sorted(str(d.relative_to(ROOT)) for d in deps if is_script(d))
+        assert not scripts, f"{path.relative_to(ROOT)} imports the script(s) {scripts}"

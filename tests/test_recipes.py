@@ -514,7 +514,7 @@ def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
     assert len(updates) == 2 and all("ppo/success_bootstrap_fraction" in row for row in updates)
 
 
-@pytest.mark.parametrize("module", ["config", "entry", "loop", "methods", "run_io"])  # the shared modules that have examples
+@pytest.mark.parametrize("module", ["build", "config", "entry", "loop", "methods", "run_io"])  # the shared modules that have examples
 def test_recipe_module_examples_run(module: str) -> None:
     """The docstring examples of the recipes' shared modules run (the library's run in test_nets_diffusion)."""
     import doctest

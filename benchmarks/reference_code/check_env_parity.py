@@ -7,7 +7,7 @@ REF = os.environ["REF_DIR"]
 sys.path[:0] = [os.path.dirname(os.path.abspath(__file__)), REF, os.path.join(REF, "rl-toolkit")]
 import argparse
 import numpy as np
-import run_reference  # noqa: F401  (applies the patches, registers the ids)
+import refpatches  # noqa: F401  (applies the patches, registers the ids)
 import gym
 from goal_prox.envs.goal_check import GoalFetchInterface
 from rlf.args import get_default_parser

@@ -28,7 +28,7 @@ CLIP, EPS = 10.0, 1e-8  # the reference's VecNormalize clipob and epsilon
 def load_snapshot(path: str):
     """A snapshot of ``resume.py``, unpickled: the reference's modules on the path, and ``edail/main.py``'s
     ``EDAILSettings`` where the snapshot names it (``__main__``, as the launcher ran it)."""
-    import run_reference  # noqa: F401  import paths and patched classes
+    import refpatches  # noqa: F401  import paths and patched classes
     import resume
 
     spec = importlib.util.spec_from_file_location("edail_reference_main",

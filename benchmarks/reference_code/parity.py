@@ -45,7 +45,7 @@ EXPECTED_DIFFERENT = {
 
 
 def all_rows(work: str) -> list[Row]:
-    import run_reference  # noqa: F401  the reference's import paths and the launcher's patches, before any piece
+    import refpatches  # noqa: F401  the reference's import paths and the launcher's patches, before any piece
     import parity_disc
     import parity_obs
     import parity_ppo

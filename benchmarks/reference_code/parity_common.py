@@ -63,7 +63,7 @@ def push_args(work: str, extra: str = "") -> str:
 def reference_runner(work: str, seed: int = 0, num_processes: int = 2, extra: str = "") -> Any:
     """A reference ``Runner`` for the Push configuration (after its ``setup()``), built in ``work/parity_run``."""
     ref = os.environ["REF_DIR"]
-    import run_reference  # noqa: F401  the launcher's patches (env registration, CPU device, logging)
+    import refpatches  # noqa: F401  the launcher's patches (env registration, CPU device, logging)
 
     run_dir = Path(work) / "parity_run"
     run_dir.mkdir(parents=True, exist_ok=True)

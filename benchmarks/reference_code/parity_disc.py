@@ -18,8 +18,6 @@ global generator before a call aligns them.
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -29,16 +27,13 @@ from tensordict import TensorDict
 
 from parity_common import Row
 
-ROOT = Path(__file__).resolve().parents[2]
 OBS_DIM, ACT_DIM = 16, 3
 
 
 def _our_config() -> Any:
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import edail_fetchpush
-    from edail_common.config import apply_preset
+    from parity_ppo import recipe_config
 
-    return apply_preset(edail_fetchpush.CONFIG, "reference")
+    return recipe_config()
 
 
 def _our_discriminator(cfg: Any, ref_net: torch.nn.Module) -> torch.nn.Module:

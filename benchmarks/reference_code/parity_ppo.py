@@ -56,9 +56,9 @@ RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 if str(RECIPES) not in sys.path:
     sys.path.insert(0, str(RECIPES))
 
-import edail_fetchpush  # noqa: E402  the recipe's CONFIG (Table I values for Push)
 from edail_common.build import Components, build_components, build_ppo  # noqa: E402
 from edail_common.config import Config, apply_preset  # noqa: E402
+from edail_common.entry import recipe_defaults  # noqa: E402
 from edail_trl.envs import make_env  # noqa: E402
 
 OBS = "observation"
@@ -69,7 +69,7 @@ SEED = 0
 # ----------------------------------------------------------------------------------------------- both sides
 def recipe_config(**overrides: Any) -> Config:
     """The FetchPush recipe's config under ``--preset reference``, with ``overrides`` (flat names)."""
-    cfg = apply_preset(edail_fetchpush.CONFIG, "reference")
+    cfg = apply_preset(recipe_defaults("fetchpush")[0], "reference")  # the recipe's CONFIG: Table I for Push
     return cfg.replace(**overrides) if overrides else cfg
 
 

@@ -1,4 +1,5 @@
-"""Run the EDAIL reference code (``lipengcheng-nudt/EDAIL``, checked at dcb2649) unchanged on this project's envs.
+"""The run-time patches that run the EDAIL reference code (``lipengcheng-nudt/EDAIL``, checked at dcb2649)
+unchanged on this project's envs; ``run_reference.py`` runs it, and the harness's tools import this module first.
 
 ``REF_DIR`` names the user's checkout of the reference; nothing of it is copied here and none of its files is
 edited. Everything below is a run-time patch, applied at import so spawned workers see it too:
@@ -18,13 +19,11 @@ edited. Everything below is a run-time patch, applied at import so spawned worke
 6. Full-state snapshots (:mod:`resume`): every ``REFH_EVERY`` updates (default 61, ~250k frames) and on
    SIGTERM/SIGINT the whole runner is written to ``REFH_CHECKPOINT`` (``checkpoint.pt``); ``REFH_RESUME=<file>``
    continues from one exactly as if the run had never stopped.
-
-Usage: ``REF_DIR=<checkout> python run_reference.py <reference flags>`` (``run_seed.sh`` sets the rest).
 """
 import os
 import sys
 
-REF = os.environ.get("REF_DIR") or sys.exit("run_reference.py: error: set REF_DIR to the reference checkout")
+REF = os.environ.get("REF_DIR") or sys.exit(f"{os.path.basename(sys.argv[0])}: error: set REF_DIR to the reference checkout")
 HERE = os.path.dirname(os.path.abspath(__file__))
 for p in (os.path.join(REF, "rl-toolkit"), REF, HERE):
     if p not in sys.path:
@@ -78,10 +77,3 @@ resume.install(
     stop_after=int(os.environ["REFH_STOP_AFTER"]) if os.environ.get("REFH_STOP_AFTER") else None,
     snapshots_allowed=VECENV == "dummy",
 )
-
-if __name__ == "__main__":
-    import runpy
-
-    main = os.path.join(REF, "edail", "main.py")
-    sys.argv = [main] + sys.argv[1:]
-    runpy.run_path(main, run_name="__main__")

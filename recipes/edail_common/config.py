@@ -31,6 +31,7 @@ from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES, TRUNCATION_MODES
 
 from .methods import METHODS as _METHOD_TABLE
 from .methods import check_method_overrides
+from .run_io import load_checkpoint
 
 METHODS = tuple(_METHOD_TABLE)
 LOGGERS = ("wandb", "csv", "none")
@@ -471,7 +472,6 @@ def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = N
     first.add_argument("--resume", default=None)
     known, _ = first.parse_known_args(argv)
     if known.resume and not any(a in ("-h", "--help") for a in argv):
-        from .run_io import load_checkpoint
         # a stop point belongs to the invocation that set it, not to the run
         cfg = Config.from_saved(load_checkpoint(known.resume)["config"]).replace(stop_at_frames=0)
     else:

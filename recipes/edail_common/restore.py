@@ -22,7 +22,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import TransformedEnv
 from torchrl.modules import ProbabilisticActor
 
-from edail_trl import denormalize_observation, normalize_observation
+from edail_trl import FrozenObservationNorm, denormalize_observation, normalize_observation, save_policy
+from edail_trl.errors import InputError
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.normalization import StableVecNorm
 from edail_trl.policies import make_actor_critic
@@ -173,3 +174,19 @@ def restore_run(checkpoint: str | Path | dict[str, Any]) -> RestoredRun:
     """The run of ``checkpoint`` (a path, or an already loaded checkpoint dict)."""
     ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
     return RestoredRun(ckpt, Config.from_saved(ckpt["config"]))
+
+
+def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
+    """Write the policy of an adversarial run's checkpoint (or of the state the loop is about to checkpoint)
+    as a standalone policy file (:func:`edail_trl.save_policy`): the actor and the observation statistics
+    frozen at the checkpoint, with the run's task, method, seed and frames as metadata."""
+    if not {"actor", "vecnorm", "config"} <= set(ckpt):
+        raise InputError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
+                         "a BC run's final.pt has no observation normaliser of the env")
+    run = restore_run(ckpt)
+    cfg = run.cfg
+    norm = FrozenObservationNorm.from_vecnorm(run.vecnorm, "observation", clip=cfg.env.obs_clip or None)
+    save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo.hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
+                demo_fraction=cfg.demo_fraction, init_noise=cfg.env.init_noise, frames=run.frames, run_name=cfg.name,
+                arm_joint_limits=cfg.env.arm_joint_limits)
+    return Path(path)

@@ -17,8 +17,8 @@ from tensordict import TensorDictBase
 
 from .build import load_vecnorm_state
 from .config import Config
-from .run_io import (MetricsRecord, close_logger, export_policy, load_checkpoint, log_metrics, make_logger,
-                     save_checkpoint)
+from .restore import export_policy
+from .run_io import MetricsRecord, close_logger, load_checkpoint, log_metrics, make_logger, save_checkpoint
 
 Report = Callable[[dict[str, float], "Path | None"], None]  # see RunControl
 Evaluate = Callable[[int], dict[str, float]]  # frames -> eval/* metrics of the current policy

@@ -151,23 +151,3 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         kind = ("holds objects other than tensors and plain data, which could run code; refused" if unsafe
                 else "is corrupt or not a checkpoint")
         raise InputError(f"cannot load checkpoint {path}: the file {kind} ({type(err).__name__})") from None
-
-
-def export_policy(ckpt: dict[str, Any], path: str | Path) -> Path:
-    """Write the policy of an adversarial run's checkpoint (or of the state the loop is about to checkpoint)
-    as a standalone policy file (:func:`edail_trl.save_policy`): the actor and the observation statistics
-    frozen at the checkpoint, with the run's task, method, seed and frames as metadata."""
-    from edail_trl import FrozenObservationNorm, save_policy
-
-    from .restore import restore_run
-
-    if not {"actor", "vecnorm", "config"} <= set(ckpt):
-        raise InputError("export_policy needs an adversarial run's checkpoint ('actor', 'vecnorm', 'config'); "
-                         "a BC run's final.pt has no observation normaliser of the env")
-    run = restore_run(ckpt)
-    cfg = run.cfg
-    norm = FrozenObservationNorm.from_vecnorm(run.vecnorm, "observation", clip=cfg.env.obs_clip or None)
-    save_policy(path, ckpt["actor"], norm, hidden=cfg.ppo.hidden, task=cfg.task, method=cfg.method, seed=cfg.seed,
-                demo_fraction=cfg.demo_fraction, init_noise=cfg.env.init_noise, frames=run.frames, run_name=cfg.name,
-                arm_joint_limits=cfg.env.arm_joint_limits)
-    return Path(path)
