@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
@@ -57,6 +58,9 @@ def test_a_checkpoint_of_an_earlier_version_resumes_to_the_golden_metrics(tmp_pa
     # the tuned loop resets its envs at checkpoints, so its resumed run is bit-identical to the uninterrupted one
     ckpt = tmp_path / "tuned_checkpoint_1024.pt"
     shutil.copy(GOLDEN / "tuned_checkpoint_1024.pt", ckpt)
+    # written before the return normaliser was its own module: AsymmetricReward's state-dict migration is what
+    # lets it load
+    assert "return_rms.mean" in torch.load(ckpt, weights_only=True)["reward"]
     cfg = parse_args(Config(), ["--resume", str(ckpt), "--output-dir", str(tmp_path / "resumed")])
     train(cfg)
     resumed = [r for r in records(tmp_path / "resumed" / "tuned" / "metrics.jsonl") if r["frames"] > 1024]

@@ -11,7 +11,6 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv, VecNormV2
 
-import edail_trl.discriminators as discriminators
 from edail_trl.normalization import StableVecNorm, denormalize_observation, normalize_observation
 
 
@@ -205,10 +204,6 @@ def test_denormalize_observation_reads_out_keys_and_writes_in_keys():
         denormalize_observation(_obs(1, 1), vn)
     with pytest.raises(RuntimeError, match="denormalize_observation: the VecNormV2 has no statistics yet"):
         denormalize_observation(_obs(1, 1), VecNormV2(in_keys=["observation"]))
-
-
-def test_normalize_observation_is_still_importable_from_discriminators():
-    assert discriminators.normalize_observation is normalize_observation
 
 
 # ---- what the normaliser counts, and its scale rule ------------------------------------------------------------

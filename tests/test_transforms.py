@@ -12,7 +12,8 @@ from torchrl.envs import Compose, EnvBase, RewardSum, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from edail_trl.discriminators import MLPLogitDiscriminator
-from edail_trl.transforms import AsymmetricReward, ExploratorySplit
+from edail_trl.exploration import ExploratorySplit
+from edail_trl.transforms import AsymmetricReward
 
 torch.set_num_threads(1)
 OBS, ACT = 3, 2
@@ -439,7 +440,7 @@ def test_reward_map_errors():
 def test_exploratory_split_restored_with_contents_can_sample() -> None:
     import torch
     from tensordict import TensorDict
-    from edail_trl.transforms import ExploratorySplit
+    from edail_trl.exploration import ExploratorySplit
 
     split = ExploratorySplit(tau_min=0.5, capacity=8)
     td = TensorDict(observation=torch.randn(6, 3), action=torch.randn(6, 2), disc_logit=torch.full((6, 1), 5.0),

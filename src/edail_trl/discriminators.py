@@ -13,7 +13,7 @@ Observation normalisation is shared with the policy, never done here:
 * the recipe's ``VecNormV2(in_keys=["observation"])`` normalises ``observation`` in the env, so collected
   batches (agent pairs) hold normalised observations;
 * expert batches are normalised with the same live statistics, without updating them, by
-  :func:`normalize_observation` ``(expert_td, vecnorm)`` each time they are sampled (the reference does the
+  :func:`~edail_trl.normalization.normalize_observation` ``(expert_td, vecnorm)`` each time they are sampled (the reference does the
   same with ``obsfilt(state, update=False)``);
 * exploratory pairs are stored already normalised (with the statistics at collection time) and are not
   re-normalised later, as in the reference.
@@ -32,11 +32,10 @@ from torch import nn
 
 from edail_trl.diffusion import cosine_alpha_bar, denoising_loss, linear_alpha_bar, q_sample, sample_timesteps
 from edail_trl.nets import MLP, ConditionalDenoiser, UnconditionalDenoiser
-from edail_trl.normalization import normalize_observation  # re-exported: it was defined here before
 
 __all__ = [
     "DiffusionDiscriminator", "DiffAILDiscriminator", "MLPLogitDiscriminator", "DrawAveragedLogit",
-    "drail_logit", "diffail_logit", "ensure_logit", "normalize_observation",
+    "drail_logit", "diffail_logit", "ensure_logit",
 ]
 
 

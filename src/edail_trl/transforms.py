@@ -1,5 +1,5 @@
-"""EDAIL's TorchRL transforms: :class:`AsymmetricReward` (Eq. 8), defined here, and :class:`ExploratorySplit`
-(Eq. 3-4), defined in :mod:`edail_trl.exploration` and importable from here too.
+"""EDAIL's reward transform :class:`AsymmetricReward` (Eq. 8); its companion, the split :class:`ExploratorySplit`
+(Eq. 3-4), is in :mod:`edail_trl.exploration`.
 
 Both read the pair's ``"disc_logit"`` when present (so D is evaluated once per pair per iteration and shared
 by the reward and the split) and otherwise run their ``discriminator`` under ``no_grad`` and write it. Three
@@ -28,10 +28,9 @@ from torchrl.data import Unbounded
 from torchrl.envs import Transform
 
 from edail_trl.discriminators import ensure_logit
-from edail_trl.exploration import ExploratorySplit  # re-exported: the transform's import path since 0.1
 from edail_trl.rewards import DiscountedReturnNormalizer, airl_reward, asymmetric_reward, gail_reward, log_d_reward
 
-__all__ = ["AsymmetricReward", "ExploratorySplit", "REWARD_MAPS"]
+__all__ = ["AsymmetricReward", "REWARD_MAPS"]
 
 # Name -> logit-to-reward map of edail_trl.rewards (the formulas live there only). "asymmetric" is the only map
 # that takes the bias b; the others are parameter-free.
@@ -182,7 +181,8 @@ class AsymmetricReward(Transform):
         return reward_spec
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # state dicts saved before the normaliser was its own module hold its entries at this level
+        # state dicts saved before the normaliser was its own module hold its entries at this level; the committed
+        # tests/golden/tuned_checkpoint_1024.pt is one (tests/test_golden.py resumes it)
         for old in [k for k in state_dict if k.startswith((prefix + "return_rms.", prefix + "running_return"))]:
             state_dict[prefix + "return_normalizer." + old[len(prefix):]] = state_dict.pop(old)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
