@@ -47,7 +47,6 @@ from edail_common.build import (  # noqa: E402
 from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
 from edail_common.entry import recipe_defaults  # noqa: E402
 from edail_common.loop import imitation_update  # noqa: E402
-from edail_common.methods import apply_method  # noqa: E402
 from edail_trl.envs import make_gym_env  # noqa: E402
 
 _CLK = os.sysconf("SC_CLK_TCK")
@@ -260,7 +259,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     base = apply_preset(recipe_config(args.task), args.preset)
     over = {k: v for k, v in dict(num_envs=args.num_envs, frames_per_batch=args.frames_per_batch,
                                   collector_workers=args.workers).items() if v is not None}
-    base = apply_method(base.replace(task=args.task, logger="none", progress=False, **over))
+    base = base.replace(task=args.task, logger="none", progress=False, **over)
     blocks: list[tuple[str, str]] = [] if args.skip_raw else [("raw", "-")]
     for m in modes:
         blocks += [("collect", m), ("ppo", m), ("edail", m)]

@@ -1,10 +1,15 @@
 """The recipes' config: one dataclass per component, flat names for flags, presets and saved runs."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 
 from edail_common.config import CHOICES, FLAT_FIELDS, PRESETS, Config, parse_args
 from edail_trl.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_flat_names_round_trip_and_are_unique() -> None:
@@ -36,8 +41,7 @@ def test_every_field_is_a_flag_with_its_flat_name() -> None:
     argv, expected = [], {}
     for name, value in Config().flat().items():
         new = {bool: lambda v: not v, int: lambda v: v + 2, float: lambda v: v / 2 if v else 0.5}.get(type(value))
-        if new is None or name in ("collector_workers", "num_envs", "frames_per_batch", "bootstrap_success",
-                                   "exploratory"):
+        if new is None or name in ("collector_workers", "num_envs", "frames_per_batch", "bootstrap_success"):
             continue  # strings, options and fields whose valid values depend on each other
         expected[name] = new(value)
         text = str(expected[name]).lower() if isinstance(value, bool) else str(expected[name])
@@ -67,3 +71,14 @@ def test_help_lists_the_flags_by_component(capsys: pytest.CaptureFixture[str], m
     for group in ("env", "disc", "edail", "ppo", "bc", "run", "research"):
         assert f"{group} options" in out, group
     assert out.index("research options") < out.index("--explore-gate") and "--ppo-lr FLOAT" in out
+
+
+def test_a_config_saved_with_a_retired_field_loads() -> None:
+    """``exploratory`` was a field until it became the method's own (``Config.exploratory``): the committed runs'
+    config.json files and checkpoints hold it, and they load as they ran."""
+    saved = json.loads((ROOT / "docs/results/screening/edail_fetchpush_0.01_s0_reference_5e6/config.json").read_text())
+    assert saved["exploratory"] is True
+    cfg = Config.from_saved(saved)
+    assert cfg.exploratory and cfg.name == "edail_fetchpush_0.01_s0_reference_5e6"
+    with pytest.raises(InputError, match="unknown config field"):
+        Config.from_flat(exploratory=False)  # not a setting any more

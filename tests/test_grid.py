@@ -24,7 +24,7 @@ import plot_curves
 import run_logs
 import window_means
 from edail_common.config import Config
-from edail_common.methods import METHODS, apply_method, build_discriminator, method_spec
+from edail_common.methods import METHODS, build_discriminator, method_spec
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.objectives import DiscriminatorLoss
@@ -52,13 +52,13 @@ def test_method_table_forces_the_ablation_values():
     }
     assert set(METHODS) == {*expect, "bc"}
     for name, (explo, bias, neg, cls) in expect.items():
-        cfg = apply_method(Cfg(name))
-        assert (cfg.edail.exploratory, cfg.edail.bias, cfg.edail.negatives) == (explo, bias, neg), name
-        assert apply_method(cfg) == cfg  # idempotent (resume)
+        cfg = Cfg(name)  # a config holds its method's fixed values from the start
+        assert (cfg.exploratory, cfg.edail.bias, cfg.edail.negatives) == (explo, bias, neg), name
+        assert Config.from_saved(cfg.flat()) == cfg  # a saved run comes back the same (resume)
         assert type(build_discriminator(METHODS[name], cfg, 4, 2)) is cls
         assert METHODS[name].trainer == "adversarial" and METHODS[name].paper
     assert METHODS["bc"].trainer == "bc" and build_discriminator(METHODS["bc"], Cfg("bc"), 4, 2) is None
-    assert apply_method(Cfg(bias=3.0)).edail.bias == 3.0  # edail keeps --bias (sweeps)
+    assert Cfg(bias=3.0).edail.bias == 3.0  # edail keeps --bias (sweeps)
     diffail = build_discriminator(METHODS["diffail"], Cfg(), 4, 2)
     assert diffail.alpha_bar.numel() == 10  # T = 10
     with pytest.raises(ValueError, match="unknown method 'sac'"):
@@ -69,7 +69,7 @@ def test_method_table_forces_the_ablation_values():
 def test_each_adversarial_method_composes_one_update_and_reward(name):
     """One discriminator step and one reward computation from the library pieces the spec names."""
     torch.manual_seed(0)
-    spec, cfg = METHODS[name], apply_method(Cfg(name))
+    spec, cfg = METHODS[name], Cfg(name)
     disc = build_discriminator(spec, cfg, 4, 2)
     loss_fn = DiscriminatorLoss(disc, negatives=cfg.edail.negatives)
     split = ExploratorySplit(tau_min=0.0, capacity=64)  # tau 0: every pair is exploratory

@@ -363,7 +363,7 @@ def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> Non
     saved = json.loads((run / "config.json").read_text())
     if method in ("drail", "edail-explore-only", "gail", "diffail"):
         assert saved["bias"] == 0.0
-    assert saved["exploratory"] == (method in ("edail", "edail-explore-only"))
+    assert Config.from_saved(saved).exploratory == (method in ("edail", "edail-explore-only"))  # the method's
 
 
 @pytest.mark.parametrize("recipe,obs_dim,act_dim", [("edail_handrotate", 68, 20), ("edail_antreach", 132, 8)])

@@ -94,13 +94,15 @@ def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
                       bootstrap_success=cfg.research.bootstrap_success)
 
 
-def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit) -> DiscriminatorTrainer:
+def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit,
+                  exploratory: bool | None = None) -> DiscriminatorTrainer:
     """The discriminator update of ``cfg``: ``disc``'s loss (negatives, gradient penalty), its Adam optimiser
-    and the schedule, gate and sampling of the exploratory positives from ``split``."""
+    and the schedule, gate and sampling of the exploratory positives from ``split``. ``exploratory`` (default:
+    the method's) says whether the split's pairs join the positives (a probe compares both)."""
     loss = DiscriminatorLoss(disc, negatives=cfg.edail.negatives, gradient_penalty_coeff=cfg.disc.grad_penalty)
     return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc.lr), split,
                                 batch_size=cfg.disc.batch_size, epochs=cfg.disc.epochs,
-                                min_steps=cfg.research.disc_min_steps, exploratory=cfg.edail.exploratory,
+                                min_steps=cfg.research.disc_min_steps, exploratory=cfg.exploratory if exploratory is None else exploratory,
                                 explore_gate=cfg.research.explore_gate,
                                 explore_sampling=cfg.research.explore_sampling)
 

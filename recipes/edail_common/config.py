@@ -20,6 +20,7 @@ import argparse
 import math
 import os
 import sys
+import dataclasses
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
@@ -30,7 +31,7 @@ from edail_trl.errors import InputError
 from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES, TRUNCATION_MODES
 
 from .methods import METHODS as _METHOD_TABLE
-from .methods import check_method_overrides
+from .methods import check_method_overrides, method_spec
 from .run_io import load_checkpoint
 
 METHODS = tuple(_METHOD_TABLE)
@@ -137,8 +138,6 @@ class EDAILConfig:
     """EDAIL's two changes to DRAIL: exploratory positives (Eq. 3-5) and the asymmetric reward (Eq. 8)."""
 
     bias: Annotated[float, opt("bias", "shift b of the asymmetric reward log D - log(1-D) + b (Eq. 8)")] = 0.4
-    exploratory: Annotated[Bool, opt("exploratory", "use agent pairs with D >= tau as extra positives "
-                                     "(Eq. 3-5)")] = True
     capacity: Annotated[Int, opt("explore_capacity", "FIFO capacity of the exploratory buffer (reference: 1024; "
                                  "docs/concepts.md, \"Deviations\", note 4)")] = 1024
     tau_min: Annotated[float, opt("tau_min", "lower clip of tau = mean D(expert) (reference: 0.9)")] = 0.9
@@ -323,11 +322,32 @@ class Config:
         >>> Config.from_saved({"task": "fetchpush"}).env.obs_norm_decay   # saved before the field existed
         0.9999
         """
-        return cls.from_flat(**{**SAVED_DEFAULTS, **saved})
+        kept = {k: v for k, v in saved.items() if k not in RETIRED_FIELDS}
+        return cls.from_flat(**{**SAVED_DEFAULTS, **kept})
 
-    # ------------------------------------------------------------------ checks
+    # ------------------------------------------------------------------ the method, checks
     def __post_init__(self) -> None:
-        self.validate()
+        self.validate()  # the method's name among the rest, before its fixed values are read
+        self._apply_method()
+
+    def _apply_method(self) -> None:
+        """Write the values the method fixes (``METHODS[method]``: b = 0 for DRAIL, GAIL, DiffAIL and the
+        explore-only ablation, negatives ``'all'`` where there is no exploratory split), once, when the config is
+        made: every config then holds what runs, and ``config.json`` records it.
+
+        >>> cfg = Config.from_flat(method="drail", bias=0.4, negatives="below_tau")
+        >>> cfg.edail.bias, cfg.edail.negatives, cfg.exploratory
+        (0.0, 'all', False)
+        """
+        spec = method_spec(self.method)
+        forced = {k: v for k, v in (("bias", spec.bias), ("negatives", spec.negatives)) if v is not None}
+        if forced:
+            self.edail = dataclasses.replace(self.edail, **forced)
+
+    @property
+    def exploratory(self) -> bool:
+        """Whether the method uses exploratory positives (Eq. 3-5): fixed by the method, not a setting."""
+        return _METHOD_TABLE[self.method].exploratory
 
     def validate(self) -> None:
         """Raise :class:`~edail_trl.errors.InputError` with a one-line message for out-of-range values."""
@@ -415,6 +435,9 @@ def _flat_fields() -> tuple[dict[str, tuple[str | None, str]], dict[str, tuple[A
 FLAT_FIELDS, CHOICES = _flat_fields()
 
 # Defaults that changed after runs were saved without the field: the value those runs used.
+# Fields saved configs may hold that are no longer settings: ``exploratory`` is the method's
+# (``Config.exploratory``), and every saved run held its method's value.
+RETIRED_FIELDS = ("exploratory",)
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0,  # EMA, no clip
                                    "reset_at_checkpoint": True, "explore_sampling": "with_replacement",
                                    "explore_gate": "batch"}
@@ -451,9 +474,18 @@ def apply_preset(cfg: Config, preset: str | None) -> Config:
     return cfg.replace(preset=preset, **PRESETS[preset])
 
 
-def _explicit_flags(argv: list[str]) -> set[str]:
-    """The flat names given on the command line (``--bias 0.4`` or ``--bias=0.4``)."""
-    return {tok[2:].split("=")[0].replace("-", "_") for tok in argv if tok.startswith("--")} & set(FLAT_FIELDS)
+METHOD_FIXED_FIELDS = ("bias", "negatives")  # the fields a method can fix (MethodSpec.bias, .negatives)
+
+
+def _given_values(argv: list[str], names: tuple[str, ...]) -> dict[str, Any]:
+    """The values of the flat fields ``names`` as given on the command line (``--bias 0.4`` or ``--bias=0.4``),
+    in the fields' types: what was asked for, before the config writes its method's fixed values over them."""
+    parser = argparse.ArgumentParser(add_help=False)
+    for name in names:
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, default=None)
+    known, _ = parser.parse_known_args(argv)
+    defaults = Config().flat()
+    return {name: type(defaults[name])(getattr(known, name)) for name in names if getattr(known, name) is not None}
 
 
 def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = None,
@@ -478,6 +510,5 @@ def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = N
         cfg = apply_preset(base, known.preset or preset)
     cfg = tyro.cli(Config, default=cfg, args=argv, prog=prog or Path(sys.argv[0]).name,
                    description=f"EDAIL recipe for task {base.task!r}", config=(tyro.conf.FlagConversionOff,))
-    flat = cfg.flat()
-    check_method_overrides(cfg.method, {k: flat[k] for k in _explicit_flags(argv)})
+    check_method_overrides(cfg.method, _given_values(argv, METHOD_FIXED_FIELDS))
     return cfg

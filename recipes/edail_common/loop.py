@@ -26,7 +26,7 @@ from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_com
                     expert_pairs, make_collector, make_envs, reseed_collector)
 from .config import Config
 from .evaluation import evaluate_now
-from .methods import METHODS, apply_method
+from .methods import METHODS
 from .run_control import Report, RunControl
 
 
@@ -81,7 +81,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
     with torch.no_grad():
         comps.disc(batch)
-        if cfg.edail.exploratory:
+        if cfg.exploratory:
             comps.split_batch(batch, expert, vecnorm)
             metrics.update(exploratory_extent(batch, expert))
         if comps.scorer is not comps.disc:
@@ -96,7 +96,7 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
 
 def iteration_metrics(cfg: Config, batch: TensorDictBase, comps: Components) -> dict[str, float]:
     """What step 6 logs of a batch after the update: its training episodes, D on it, the split, the reward."""
-    exploratory = cfg.edail.exploratory
+    exploratory = cfg.exploratory
     return {**episode_stats(batch),
             "disc/buffer_size": float(len(comps.split)),
             "disc/exploratory_fraction": batch["exploratory"].float().mean().item() if exploratory else 0.0,
@@ -112,7 +112,6 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
 
     ``report(metrics, checkpoint)``, if given, is called after every evaluation (see
     :class:`~edail_common.run_control.RunControl`); BC calls it once, with its final evaluation at 0 frames."""
-    cfg = apply_method(cfg)  # the method's forced values (b, exploratory, negatives) before anything is written
     run = RunControl(cfg, report)  # the run's directory, config.json, the checkpoint to resume from
 
     # --- seeding ---------------------------------------------------------------------------------------

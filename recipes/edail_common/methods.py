@@ -2,13 +2,11 @@
 
 ``METHODS[name]`` is a :class:`MethodSpec`: which discriminator, whether exploratory positives are used,
 which reward map, the bias, the negatives and the trainer. The loop reads the spec; it never branches on the
-method's name. :func:`apply_method` writes the spec's forced values into the config (so ``config.json`` records
-what actually ran) and :func:`build_discriminator` builds the discriminator.
+method's name. A :class:`~edail_common.config.Config` writes the spec's fixed values into itself when it is
+made (so ``config.json`` records what actually ran), and :func:`build_discriminator` builds the discriminator.
 
     >>> from edail_common.config import Config
-    >>> cfg = apply_method(Config.from_flat(method="drail", bias=0.4, negatives="below_tau", disc_hidden=64))
-    >>> cfg.edail.bias, cfg.edail.exploratory, cfg.edail.negatives
-    (0.0, False, 'all')
+    >>> cfg = Config.from_flat(method="drail", disc_hidden=64)
     >>> type(build_discriminator(METHODS[cfg.method], cfg, 6, 2)).__name__
     'DiffusionDiscriminator'
     >>> type(build_discriminator(METHODS["gail"], cfg, 6, 2)).__name__
@@ -24,7 +22,7 @@ from torch import nn
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
 from edail_trl.errors import InputError
 
-__all__ = ["MethodSpec", "METHODS", "apply_method", "build_discriminator", "check_method_overrides",
+__all__ = ["MethodSpec", "METHODS", "build_discriminator", "check_method_overrides", "method_spec",
            "GAIL_HIDDEN", "GAIL_DEPTH", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
 
 # GAIL: the DRAIL code's GAIL discriminator (rlf GailDiscrim: --discrim-num-unit 64, --discrim-depth 4 = an
@@ -98,23 +96,11 @@ def check_method_overrides(method: str, overrides: dict[str, Any]) -> None:
     edail_trl.errors.InputError: --method drail fixes bias = 0.0; drop --bias or use a method that reads it
     """
     spec = method_spec(method)
-    forced = {"exploratory": spec.exploratory, "bias": spec.bias, "negatives": spec.negatives}
+    forced = {"bias": spec.bias, "negatives": spec.negatives}
     for name, value in forced.items():
         if value is not None and name in overrides and overrides[name] != value:
             flag = "--" + name.replace("_", "-")
             raise InputError(f"--method {method} fixes {name} = {value}; drop {flag} or use a method that reads it")
-
-
-def apply_method(cfg: Any) -> Any:
-    """A copy of the config ``cfg`` with the method's forced values (``bias``, ``exploratory``,
-    ``negatives``). Idempotent, so a resumed run (whose config already holds them) is unchanged."""
-    spec = method_spec(cfg.method)
-    forced: dict[str, Any] = {"exploratory": spec.exploratory}
-    if spec.bias is not None:
-        forced["bias"] = spec.bias
-    if spec.negatives is not None:
-        forced["negatives"] = spec.negatives
-    return cfg.replace(**forced)
 
 
 def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) -> nn.Module | None:

@@ -41,7 +41,7 @@ def train_copy(run: RestoredRun, expert: TensorDict, agent: TensorDict, updates:
     """A copy of the run's D after ``updates`` more discriminator updates of the run's configuration on
     ``expert`` and ``agent`` (normalised pairs), with or without the buffer's pairs as extra positives."""
     disc = run.discriminator(expert[OBS].shape[-1], expert[ACT].shape[-1]).train()
-    trainer = build_trainer(run.cfg.replace(exploratory=exploratory), disc, copy.deepcopy(run.split))
+    trainer = build_trainer(run.cfg, disc, copy.deepcopy(run.split), exploratory=exploratory)
     trainer.optimizer.load_state_dict(run.ckpt["disc_optim"])
     torch.manual_seed(seed)
     for _ in range(updates):
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise SystemExit(f"probes.buffer_ablation: --updates must be >= 0, got {args.updates}")
     torch.set_num_threads(1)
     run = restore_run(args.checkpoint)
-    if run.cfg.task != "fetchpush" or not run.cfg.edail.exploratory:
+    if run.cfg.task != "fetchpush" or not run.cfg.exploratory:
         raise SystemExit("probes.buffer_ablation: needs an EDAIL FetchPush run (exploratory positives), got "
                          f"method {run.cfg.method!r} on task {run.cfg.task!r}")
     raw_expert = run.expert()
