@@ -223,6 +223,7 @@ def main(argv: list[str] | None = None) -> dict:
         lmbda=args.lmbda,
         max_grad_norm=args.max_grad_norm,
         adam_eps=args.adam_eps,
+        bootstrap_truncation=True,  # the RL expert's own PPO (SB3-style): it bootstraps at the time limit
     )
     scaler = None if args.no_reward_norm else DiscountedReturnNormalizer(gamma=args.gamma, clip=10.0)
     policy_net = actor.module[0].module  # GaussianPolicyNet

@@ -75,7 +75,8 @@ def test_ppo_minibatch_loop_matches_the_replay_buffer_version(epochs: int, minib
     """PPOUpdater's sampler over the flat batch = the previous TensorDictReplayBuffer loop: same numbers, same RNG."""
     torch.manual_seed(0)
     actor, critic = make_actor_critic(5, 2, hidden=16)
-    kw = dict(epochs=epochs, num_minibatches=minibatches, lr=1e-3, total_updates=10, entropy_coeff=1e-3)
+    kw = dict(epochs=epochs, num_minibatches=minibatches, lr=1e-3, total_updates=10, entropy_coeff=1e-3,
+              bootstrap_truncation=True)  # the batch has no ("next", "truncated")
     new = PPOUpdater(copy.deepcopy(actor), copy.deepcopy(critic), **kw)
     old = PPOUpdater(copy.deepcopy(actor), copy.deepcopy(critic), **kw)
     batch = _batch()

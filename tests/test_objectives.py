@@ -87,14 +87,14 @@ def test_hand_worked_loss_with_exploratory_and_weighting():
 def test_negatives_below_tau_are_masked():
     agent = logits_td([-LN3, math.log(9.0), LN3])  # D = 0.25, 0.9, 0.75
     td = TensorDict(expert=logits_td([0.0]), agent=agent, tau=torch.tensor(0.7))
-    out = DiscriminatorLoss(identity_disc())(td)
+    out = DiscriminatorLoss(identity_disc(), negatives="below_tau")(td)
     assert out["num_negatives"].item() == 1 and out["d_negative"].item() == pytest.approx(0.25)
     assert out["loss_discriminator"].item() == pytest.approx(math.log(2) - math.log(0.75), rel=1e-6)
     assert out["accuracy_agent"].item() == pytest.approx(1 / 3) and out["d_agent"].item() == pytest.approx(
         (0.25 + 0.9 + 0.75) / 3)
     # every agent pair above tau: the negative term is 0, reported as 0 negatives
     td["tau"] = torch.tensor(0.1)
-    out = DiscriminatorLoss(identity_disc())(td)
+    out = DiscriminatorLoss(identity_disc(), negatives="below_tau")(td)
     assert out["num_negatives"].item() == 0 and math.isnan(out["d_negative"].item())
     assert out["loss_discriminator"].item() == pytest.approx(math.log(2), rel=1e-6)
     assert out["bce_negative"].item() == 0.0
@@ -161,7 +161,7 @@ def test_set_keys_and_nested_keys():
 
 
 def test_state_dict_round_trip():
-    a, b = DiscriminatorLoss(MLPLogitDiscriminator(1, 1)), DiscriminatorLoss(MLPLogitDiscriminator(1, 1))
+    a, b = (DiscriminatorLoss(MLPLogitDiscriminator(1, 1, hidden=8, depth=2)) for _ in range(2))
     b.load_state_dict(a.state_dict())
     td = TensorDict(expert=logits_td([0.0, 1.0]), agent=logits_td([-1.0, 2.0]), tau=torch.tensor(0.9))
     assert torch.equal(a(td)["loss_discriminator"], b(td)["loss_discriminator"])
@@ -171,7 +171,7 @@ def test_state_dict_round_trip():
 
 
 def test_error_paths():
-    loss = DiscriminatorLoss(identity_disc())
+    loss = DiscriminatorLoss(identity_disc(), negatives="below_tau")
     with pytest.raises(KeyError, match="negatives='below_tau' needs a scalar 'tau' entry"):
         loss(TensorDict(expert=logits_td([0.0]), agent=logits_td([0.0])))
     with pytest.raises(KeyError, match="no 'expert' sub-tensordict"):

@@ -179,7 +179,9 @@ def test_state_dict_roundtrip_resumes_exactly(pendulum_batch):
 
 
 def _constant_critic_ppo(**kwargs) -> PPOUpdater:
-    """A PPOUpdater whose critic says V = 1 everywhere; gamma 0.5, lambda 1, no advantage normalisation."""
+    """A PPOUpdater whose critic says V = 1 everywhere; gamma 0.5, lambda 1, no advantage normalisation; the
+    time limit bootstrapped from the next state's value (``bootstrap_truncation=True``) unless told."""
+    kwargs.setdefault("bootstrap_truncation", True)
     from torchrl.modules import ValueOperator
     head = nn.Linear(1, 1)
     nn.init.zeros_(head.weight)

@@ -255,8 +255,10 @@ class MLPLogitDiscriminator(_PairDiscriminator):
         act_dim: action size.
 
     Keyword Args:
-        hidden: hidden width. Default 256.
-        depth: hidden layers (0 = linear). Default 2.
+        hidden: hidden width. Default 64.
+        depth: hidden layers (0 = linear). Default 5: with the width, the GAIL discriminator of the DRAIL
+            code, which the EDAIL code ships (rlf ``GailDiscrim``, ``--discrim-num-unit 64 --discrim-depth 4``:
+            an injection layer and 4 tanh layers).
         activation: activation class. Default :class:`torch.nn.Tanh`.
         observation_key, action_key, out_key: keys, as :class:`DiffusionDiscriminator`.
 
@@ -267,7 +269,7 @@ class MLPLogitDiscriminator(_PairDiscriminator):
     """
 
     def __init__(
-        self, obs_dim: int, act_dim: int, *, hidden: int = 256, depth: int = 2,
+        self, obs_dim: int, act_dim: int, *, hidden: int = 64, depth: int = 5,
         activation: type[nn.Module] = nn.Tanh, observation_key: NestedKey = "observation",
         action_key: NestedKey = "action", out_key: NestedKey = "disc_logit",
     ) -> None:

@@ -99,11 +99,11 @@ class DiscriminatorLoss(LossModule):
         discriminator: a module writing a logit (e.g. :class:`~edail_trl.discriminators.DiffusionDiscriminator`).
 
     Keyword Args:
-        negatives: ``"below_tau"`` (default) or ``"all"``. With ``"below_tau"`` a region where ``D >= tau``
-            gets positive labels only (from the exploratory buffer), never a negative one, so D there can only
-            rise. On FetchPush 1 % that locked D onto states with the block knocked off the table
-            (docs/experiments/negatives-all-vs-below-tau.md); ``"all"`` labels every current agent pair 0,
-            which stops it.
+        negatives: ``"all"`` (default, the reference code: every current agent pair is labelled 0) or
+            ``"below_tau"`` (the paper's pi_n: only pairs with ``D < tau``). With ``"below_tau"`` a region where
+            ``D >= tau`` gets positive labels only (from the exploratory buffer), never a negative one, so D
+            there can only rise; on FetchPush 1 % that locked D onto states with the block knocked off the table
+            (docs/experiments/negatives-all-vs-below-tau.md).
         gradient_penalty_coeff: coefficient of :func:`gradient_penalty` (expert vs all agent pairs); 0 = off.
         weighting: ``"pooled"`` (default) or ``"per_source"``.
 
@@ -155,7 +155,7 @@ class DiscriminatorLoss(LossModule):
         self,
         discriminator: TensorDictModuleBase,
         *,
-        negatives: Literal["below_tau", "all"] = "below_tau",
+        negatives: Literal["below_tau", "all"] = "all",
         gradient_penalty_coeff: float = 0.0,
         weighting: Literal["pooled", "per_source"] = "pooled",
     ) -> None:

@@ -108,14 +108,15 @@ class PPOUpdater:
         adam_eps: Adam epsilon (reference 1e-12).
         normalize_advantage: per-rollout advantage normalisation.
         reward_key: reward entry read under ``"next"`` by GAE and the loss.
-        bootstrap_truncation: ``True`` (default): GAE bootstraps from the value at a time-limit end
+        bootstrap_truncation: ``True``: GAE bootstraps from the value at a time-limit end
             (``("next", "terminated")`` stops it). ``False``: every episode end stops it, as in the
             reference for FetchPush, HandRotate and Maze2D, whose time limits sit under other wrappers and
             so count as true terminals (docs/concepts.md, "Deviations", row 1). With a mostly
             positive per-step reward and episodes that end at success, bootstrapping at the time limit
             makes success cost the whole continuation value (survival bias), not just the steps left.
-            ``"own_value"``: the reference's ``bad_masks`` where its ``TimeLimitMask`` is the outermost wrapper
-            (Hopper, Walker, Ant; ``rl-toolkit/rlf/storage/rollout_storage.py`` L180-197): the time-limit step's
+            ``"own_value"`` (default, the reference's ``--use-proper-time-limits``): its ``bad_masks`` where its
+            ``TimeLimitMask`` is the outermost wrapper (Hopper, Walker, Ant;
+            ``rl-toolkit/rlf/storage/rollout_storage.py`` L180-197): the time-limit step's
             advantage is 0 and its value target its own value V(s_{T-1}) (its reward is not used), and the steps
             before it bootstrap from V(s_{T-1}) as usual. Read from ``("next", "truncated")`` and
             ``("next", "terminated")``.
@@ -153,7 +154,7 @@ class PPOUpdater:
         adam_eps: float = 1e-12,
         normalize_advantage: bool = True,
         reward_key: NestedKey = "reward",
-        bootstrap_truncation: bool | str = True,
+        bootstrap_truncation: bool | str = "own_value",
         bootstrap_success: bool | str = False,
     ) -> None:
         self.actor, self.critic = actor, critic
@@ -219,8 +220,8 @@ class PPOUpdater:
         >>> actor, critic = make_actor_critic(4, 2, hidden=8)
         >>> ppo = PPOUpdater(actor, critic, bootstrap_success=True)
         >>> ppo.bootstrap_success = False
-        >>> ppo.gae.tensor_keys.terminated
-        'terminated'
+        >>> ppo.gae.tensor_keys.terminated   # every episode end stops GAE again ("own_value" handles the limit)
+        'done'
         """
         return self._bootstrap_success
 
