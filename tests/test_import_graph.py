@@ -8,41 +8,6 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src" / "edail_trl"
 
 
-def module_name(path: Path) -> str:
-    parts = path.relative_to(SRC.parent).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-
-def imports_of(path: Path) -> set[str]:
-    """The ``edail_trl`` modules that ``path`` imports at module level (function-level, lazy imports are
-    how a module breaks a cycle on purpose, so they do not count)."""
-    out: set[str] = set()
-    for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("edail_trl"):
-            out.add(node.module)
-        elif isinstance(node, ast.Import):
-            out.update(a.name for a in node.names if a.name.startswith("edail_trl"))
-    return out
-
-
-def test_library_imports_have_no_cycle() -> None:
-    graph = {module_name(p): imports_of(p) for p in SRC.rglob("*.py")}
-    graph = {m: {d for d in deps if d in graph and d != m and not m.startswith(d + ".")} for m, deps in graph.items()}
-    state: dict[str, int] = {}  # 1: on the current path, 2: done
-
-    def visit(m: str, path: list[str]) -> None:
-        state[m] = 1
-        for d in sorted(graph[m]):
-            assert state.get(d) != 1, "import cycle: " + " -> ".join([*path, m, d])
-            if d not in state:
-                visit(d, [*path, m])
-        state[m] = 2
-
-    for m in sorted(graph):
-        if m not in state:
-            visit(m, [])
-
-
 def test_library_never_imports_recipe_code() -> None:
     for path in SRC.rglob("*.py"):
         text = path.read_text()
@@ -134,8 +99,10 @@ def project_graph() -> dict[Path, set[Path]]:
 
 
 def test_the_project_has_no_import_cycle_not_even_inside_functions() -> None:
+    """Library, recipes and benchmarks together, imports inside functions counted (the library's own graph is
+    a part of it)."""
     graph = project_graph()
-    state: dict[Path, int] = {}
+    state: dict[Path, int] = {}  # 1: on the current path, 2: done
     short = lambda p: str(p.relative_to(ROOT))  # noqa: E731
 
     def visit(m: Path, path: list[Path]) -> None:
