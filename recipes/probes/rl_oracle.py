@@ -12,15 +12,17 @@ and collector, but with no discriminator: ``("next", "reward")`` is
 * ``dense``: the env's own reward (FetchPush: −‖object − goal‖, DRAIL's default);
 
 divided by the std of its discounted return when the recipe normalises its IL reward (``--reward-norm``).
-It writes ``<output-dir>/<run-name>/metrics.jsonl`` with the recipe's ``train/``, ``eval/``, ``ppo/`` and
-``time/fps`` keys, so ``window_means.py`` and ``plot_curves.py`` read it like any run. No checkpoints.
+Its run management is the recipes' (:class:`~edail_common.run_control.RunControl`): ``<output-dir>/<run-name>/``
+gets ``metrics.jsonl`` with the recipe's ``train/``, ``eval/``, ``ppo/`` and ``time/fps`` keys (so
+``window_means.py`` and ``plot_curves.py`` read it like any run), evaluations every ``--eval-interval`` frames and
+at the end, checkpoints every ``--checkpoint-interval`` frames, ``final.pt`` and ``policy.pt``, and SIGINT/SIGTERM
+stop it after the iteration with a checkpoint.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import time
-from pathlib import Path
 
 import torch
 
@@ -30,7 +32,7 @@ from edail_common.build import (OBS, build_ppo, close_collector, make_collector,
                                 reseed_collector)
 from edail_common.evaluation import evaluate_now
 from edail_common.loop import episode_stats
-from edail_common.run_io import MetricsRecord, log_metrics
+from edail_common.run_control import RunControl
 
 from edail_trl.policies import make_actor_critic
 from edail_trl.rewards import DiscountedReturnNormalizer
@@ -48,9 +50,8 @@ def oracle_reward(batch, kind: str) -> torch.Tensor:
 
 
 def run(cfg: Config, kind: str) -> dict[str, float]:
-    run_dir = Path(cfg.run.output_dir) / cfg.name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps({**cfg.flat(), "oracle_reward": kind}, indent=1))
+    run = RunControl(cfg)  # the run's directory, config.json, evaluations, checkpoints, stops: as train()'s
+    (run.dir / "config.json").write_text(json.dumps({**cfg.flat(), "oracle_reward": kind}, indent=1))
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.run.threads)
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
@@ -62,33 +63,31 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
               if cfg.edail.reward_norm else None)  # the main loop's
     collector = make_collector(cfg, train_env, actor, vecnorm)
     reseed_collector(cfg, collector, cfg.seed, running=False)
-    record = MetricsRecord(run_dir / "metrics.jsonl")
-    frames, next_eval, last = 0, cfg.run.eval_interval, {}
-    tick = time.perf_counter()
+    state = {"actor": actor, "critic": critic, "ppo": ppo, **({"reward_scaler": scaler} if scaler else {})}
+    run.start(state, vecnorm, evaluate=lambda frames: evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm,
+                                                                   frames))
     try:
-        for batch in collector:
+        batches = iter(collector)
+        while run.running():
             t0 = time.perf_counter()
-            frames += batch.numel()
+            batch = next(batches)
+            run.count(batch.numel())
+            t1 = time.perf_counter()
             reward = oracle_reward(batch, kind)
             if scaler is not None:
                 reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
             batch["next", "reward"] = reward
             metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
             now = time.perf_counter()
-            metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t0,
-                                                     "time/fps": batch.numel() / (now - tick)})
-            if (cfg.run.eval_interval and frames >= next_eval) or frames >= cfg.total_frames:
-                last = evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm, frames)
-                metrics.update(last)
-                next_eval += cfg.run.eval_interval
-            log_metrics(None, record, metrics, frames)
-            if frames >= cfg.total_frames:
-                break
-            tick = time.perf_counter()  # frames/s counts collection and update, not evaluation, as in train()
+            metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t1,
+                                                     "time/fps": batch.numel() / (now - t0)})
+            run.check_losses(metrics)
+            run.end_iteration(metrics, batch.numel())
+        return run.finish()
     finally:
+        run.close()
         close_collector(collector)
         eval_env.close()
-    return last
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
