@@ -71,7 +71,7 @@ def value_at(run: RunData, budget: float | None) -> float | None:
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
-    """Mean and population std (ddof 0, as ``plot_curves.aggregate``).
+    """Mean and population std (ddof 0, as ``run_logs.aggregate``).
 
     >>> mean_std([0.5, 0.7, 0.9])  # doctest: +ELLIPSIS
     (0.7..., 0.1632...)
