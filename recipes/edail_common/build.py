@@ -102,7 +102,8 @@ def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit,
     loss = DiscriminatorLoss(disc, negatives=cfg.edail.negatives, gradient_penalty_coeff=cfg.disc.grad_penalty)
     return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc.lr), split,
                                 batch_size=cfg.disc.batch_size, epochs=cfg.disc.epochs,
-                                min_steps=cfg.research.disc_min_steps, exploratory=cfg.exploratory if exploratory is None else exploratory,
+                                min_steps=cfg.research.disc_min_steps,
+                                exploratory=cfg.exploratory if exploratory is None else exploratory,
                                 explore_gate=cfg.research.explore_gate,
                                 explore_sampling=cfg.research.explore_sampling)
 

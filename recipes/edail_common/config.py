@@ -31,7 +31,7 @@ from edail_trl.errors import InputError
 from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES, TRUNCATION_MODES
 
 from .methods import METHODS as _METHOD_TABLE
-from .methods import check_method_overrides, method_spec
+from .methods import METHOD_FIXED_FIELDS, check_method_overrides, method_spec
 from .run_io import load_checkpoint
 
 METHODS = tuple(_METHOD_TABLE)
@@ -340,7 +340,7 @@ class Config:
         (0.0, 'all', False)
         """
         spec = method_spec(self.method)
-        forced = {k: v for k, v in (("bias", spec.bias), ("negatives", spec.negatives)) if v is not None}
+        forced = {k: getattr(spec, k) for k in METHOD_FIXED_FIELDS if getattr(spec, k) is not None}
         if forced:
             self.edail = dataclasses.replace(self.edail, **forced)
 
@@ -472,9 +472,6 @@ def apply_preset(cfg: Config, preset: str | None) -> Config:
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
     return cfg.replace(preset=preset, **PRESETS[preset])
-
-
-METHOD_FIXED_FIELDS = ("bias", "negatives")  # the fields a method can fix (MethodSpec.bias, .negatives)
 
 
 def _given_values(argv: list[str], names: tuple[str, ...]) -> dict[str, Any]:

@@ -78,6 +78,9 @@ METHODS: dict[str, MethodSpec] = {
 }
 
 
+METHOD_FIXED_FIELDS = ("bias", "negatives")  # the config fields a MethodSpec can fix (None: the config's)
+
+
 def method_spec(name: str) -> MethodSpec:
     """``METHODS[name]``, with the valid names in the error."""
     try:
@@ -96,7 +99,7 @@ def check_method_overrides(method: str, overrides: dict[str, Any]) -> None:
     edail_trl.errors.InputError: --method drail fixes bias = 0.0; drop --bias or use a method that reads it
     """
     spec = method_spec(method)
-    forced = {"bias": spec.bias, "negatives": spec.negatives}
+    forced = {name: getattr(spec, name) for name in METHOD_FIXED_FIELDS}
     for name, value in forced.items():
         if value is not None and name in overrides and overrides[name] != value:
             flag = "--" + name.replace("_", "-")
