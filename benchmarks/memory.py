@@ -14,19 +14,15 @@ import argparse
 import json
 import os
 import resource
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-
-from edail_common.config import COLLECTORS, apply_preset  # noqa: E402
-from edail_common.loop import train  # noqa: E402
-from edail_common.entry import recipe_defaults  # noqa: E402
+from edail_common.config import COLLECTORS, apply_preset
+from edail_common.loop import train
+from edail_common.entry import recipe_defaults
 
 
 def rss_mb(pid: int | str = "self") -> float:

@@ -30,24 +30,20 @@ import json
 import os
 import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
+import torch
 
-import torch  # noqa: E402
-
-from edail_common.build import (  # noqa: E402
+from edail_common.build import (
     OBS, build_components, close_collector, env_vecnorm, expert_pairs, make_collector, make_train_env,
     obs_norm_options, reseed_collector, train_env_options,
 )
-from edail_common.config import COLLECTORS, Config, apply_preset  # noqa: E402
-from edail_common.entry import recipe_defaults  # noqa: E402
-from edail_common.loop import imitation_update  # noqa: E402
-from edail_trl.envs import make_gym_env  # noqa: E402
+from edail_common.config import COLLECTORS, Config, apply_preset
+from edail_common.entry import recipe_defaults
+from edail_common.loop import imitation_update
+from edail_trl.envs import make_gym_env
 
 _CLK = os.sysconf("SC_CLK_TCK")
 

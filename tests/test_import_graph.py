@@ -3,7 +3,12 @@ imports inside functions counted); the library never imports recipe code; no mod
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "edail_trl"
 
@@ -28,23 +33,39 @@ def test_probes_import_no_other_probe() -> None:
             assert not any(n.split(".")[0] == "probes" for n in names), (path, names)
 
 
-def test_no_sys_path_edits_in_recipes_or_tests() -> None:
+def test_no_sys_path_edits() -> None:
     """Recipe scripts import their neighbours because Python puts a script's folder on the path (probes run
-    through recipes/probe.py); tests get recipes/ and benchmarks/ from pytest's ``pythonpath``
-    (pyproject.toml). Only the benchmark scripts, which live beside recipes/, add it."""
+    through recipes/probe.py); benchmarks import the installed project (``edail_common`` and ``run_logs`` are
+    installed with the library, pyproject.toml); tests get recipes/ and benchmarks/ from pytest's ``pythonpath``.
+    The one exception is the reference harness's launcher, which puts the user's checkout of the authors' code
+    (not an installable package) on the path."""
     root = SRC.parents[1]
-    for path in [*RECIPES.rglob("*.py"), *(root / "tests").glob("*.py")]:
-        if path.name != "test_import_graph.py":
+    files = [*RECIPES.rglob("*.py"), *(root / "tests").glob("*.py"), *(root / "benchmarks").rglob("*.py")]
+    assert len(files) > 60
+    for path in files:
+        if path.name not in ("test_import_graph.py", "refpatches.py"):
             assert "sys.path.insert" not in path.read_text(), path
+
+
+def test_the_recipes_support_packages_import_from_anywhere(tmp_path: Path) -> None:
+    """Installed with the library: a user's script in any folder (and every benchmark) imports them."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    code = "import edail_common, run_logs; print(edail_common.train.__name__, run_logs.read_rows.__name__)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["train", "read_rows"]
+    tomllib = pytest.importorskip("tomllib", reason="reading pyproject.toml needs Python >= 3.11")
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert sorted(include) == sorted(["edail_trl*", *(p.name for p in INSTALLED[1:])])  # the graph below models it
 
 
 # ------------------------------------------------------------------------------------------ the whole project
 ROOT = SRC.parents[1]
 BENCHMARKS = ROOT / "benchmarks"
-# where a module's imports are looked up: a script's folder is on the path first, then recipes/ (benchmarks add
-# it; the tests' pythonpath has it) and the installed library
-SEARCH = {"src": [SRC.parent], "recipes": [RECIPES, SRC.parent], "benchmarks": [BENCHMARKS, RECIPES, SRC.parent],
-          "reference_code": [BENCHMARKS / "reference_code", RECIPES, SRC.parent]}
+INSTALLED = (SRC.parent, RECIPES / "edail_common", RECIPES / "run_logs")  # the packages pyproject.toml installs
+# where a module's imports are looked up: a script's folder is on the path first, then the installed project
+SEARCH = {"src": [SRC.parent], "recipes": [RECIPES, *INSTALLED], "benchmarks": [BENCHMARKS, *INSTALLED],
+          "reference_code": [BENCHMARKS / "reference_code", *INSTALLED]}
 
 
 def project_files() -> dict[Path, list[Path]]:
@@ -59,6 +80,10 @@ def project_files() -> dict[Path, list[Path]]:
 def resolve(name: str, roots: list[Path]) -> Path | None:
     """The file that ``import name`` loads from the first of ``roots`` that has it (None: not project code)."""
     for root in roots:
+        if root.parent == RECIPES:  # an installed package of recipes/: only its own name resolves there
+            if name.split(".")[0] != root.name:
+                continue
+            root = RECIPES
         base = root.joinpath(*name.split("."))
         for candidate in (base.with_suffix(".py"), base / "__init__.py"):
             if candidate.is_file():

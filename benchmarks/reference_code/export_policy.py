@@ -21,9 +21,7 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import torch  # noqa: E402
+import torch
 
 CLIP, EPS = 10.0, 1e-8  # the reference's VecNormalize clipob and epsilon
 

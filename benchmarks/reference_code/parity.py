@@ -22,11 +22,9 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import torch
 
-import torch  # noqa: E402
-
-from parity_common import Row, reference_runner  # noqa: E402
+from parity_common import Row, reference_runner
 
 # pieces where the two codes differ by design (docs/concepts.md, "Deviations"); every other piece must be the same
 EXPECTED_DIFFERENT = {

@@ -41,9 +41,7 @@ import copy
 import dataclasses
 import functools
 import re
-import sys
 import warnings
-from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import torch
@@ -52,14 +50,10 @@ from torch import nn
 
 from parity_common import WEIGHT_MAP, Row
 
-RECIPES = Path(__file__).resolve().parents[2] / "recipes"
-if str(RECIPES) not in sys.path:
-    sys.path.insert(0, str(RECIPES))
-
-from edail_common.build import Components, build_components, build_ppo  # noqa: E402
-from edail_common.config import Config, apply_preset  # noqa: E402
-from edail_common.entry import recipe_defaults  # noqa: E402
-from edail_trl.envs import make_env  # noqa: E402
+from edail_common.build import Components, build_components, build_ppo
+from edail_common.config import Config, apply_preset
+from edail_common.entry import recipe_defaults
+from edail_trl.envs import make_env
 
 OBS = "observation"
 SEED = 0

@@ -1,7 +1,7 @@
 """The recipes' command-line entry point: parse the flags, train, and report bad input as argparse does."""
 from __future__ import annotations
 
-import importlib
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -9,6 +9,8 @@ from edail_trl.errors import InputError
 
 from .config import Config, parse_args
 from .loop import train
+
+RECIPES = Path(__file__).resolve().parents[1]  # the folder of the recipe scripts, beside this package
 
 
 def recipe_defaults(task: str) -> tuple[Config, str | None]:
@@ -18,7 +20,16 @@ def recipe_defaults(task: str) -> tuple[Config, str | None]:
     >>> recipe_defaults("fetchpush")[1], recipe_defaults("maze2d")[1]
     ('tuned', None)
     """
-    recipe = importlib.import_module(f"edail_{task}")
+    name = f"edail_{task}"
+    recipe = sys.modules.get(name)
+    if recipe is None:  # loaded from its file: this package may be imported from outside recipes/ (benchmarks)
+        path = RECIPES / f"{name}.py"
+        if not path.is_file():
+            raise InputError(f"no recipe {path}: the recipes' configs are read from a checkout of the project")
+        spec = importlib.util.spec_from_file_location(name, path)
+        recipe = importlib.util.module_from_spec(spec)
+        sys.modules[name] = recipe
+        spec.loader.exec_module(recipe)
     return recipe.CONFIG, getattr(recipe, "PRESET", None)
 
 
