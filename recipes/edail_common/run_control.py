@@ -45,11 +45,13 @@ class RunControl:
     Ray Tune).
     """
 
-    def __init__(self, cfg: Config, report: Report | None = None) -> None:
+    def __init__(self, cfg: Config, report: Report | None = None, recorded: dict[str, Any] | None = None) -> None:
+        """``recorded``: settings outside ``Config`` that the run's ``config.json`` records beside its fields
+        (a probe's own flags)."""
         self.cfg, self.report = cfg, report
         self.dir = Path(cfg.run.output_dir) / cfg.name
         self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "config.json").write_text(json.dumps(cfg.flat(), indent=1))
+        (self.dir / "config.json").write_text(json.dumps({**cfg.flat(), **(recorded or {})}, indent=1))
         self.resumed: dict[str, Any] | None = load_checkpoint(cfg.run.resume) if cfg.run.resume else None
         self.frames = self.iteration = 0
         self.boundary = 0  # the last checkpoint boundary passed: frames // checkpoint_interval (0 without)

@@ -21,7 +21,6 @@ stop it after the iteration with a checkpoint.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import torch
@@ -50,8 +49,8 @@ def oracle_reward(batch, kind: str) -> torch.Tensor:
 
 
 def run(cfg: Config, kind: str) -> dict[str, float]:
-    run = RunControl(cfg)  # the run's directory, config.json, evaluations, checkpoints, stops: as train()'s
-    (run.dir / "config.json").write_text(json.dumps({**cfg.flat(), "oracle_reward": kind}, indent=1))
+    # the run's directory, config.json, evaluations, checkpoints, stops: as train()'s
+    run = RunControl(cfg, recorded={"oracle_reward": kind})
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.run.threads)
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
