@@ -16,20 +16,24 @@ from edail_trl.policies import make_actor_critic
 
 from .build import EVAL_SEED_OFFSET, task_env_options
 from .config import Config
+from .devices import acting_policy, learner_device
 from .evaluation import evaluate
 from .run_io import MetricsRecord, close_logger, log_metrics, make_logger, save_checkpoint
 
 
 def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, float]:
-    """Fit the Gaussian actor to ``expert`` (raw observations) with ``BCLoss``; returns the last evaluation."""
+    """Fit the Gaussian actor to ``expert`` (raw observations) with ``BCLoss`` on ``--device``; returns the last
+    evaluation."""
+    device = learner_device(cfg.run.device)
     norm = demo_observation_norm(expert)  # fixed demo statistics, shared by the data and the eval env
-    data = norm(expert.clone())
+    data = norm(expert.clone()).to(device)
     eval_env = make_env(cfg.task, num_envs=cfg.run.eval_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
                         init_noise=cfg.env.init_noise, **task_env_options(cfg))
     eval_env = eval_env.append_transform(norm.clone()) if hasattr(eval_env, "append_transform") else eval_env
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
     actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                  action_spec=eval_env.action_spec)
+    actor = actor.to(device)
     loss_fn = BCLoss(actor, loss_type=cfg.bc.loss)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc.steps)
@@ -49,7 +53,7 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
                 eval_env.set_seed(cfg.seed + EVAL_SEED_OFFSET + step)
                 with torch.random.fork_rng():
                     result = {f"eval/{k}": v for k, v in
-                              evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic).items()}
+                              evaluate(acting_policy(actor), eval_env, deterministic=cfg.run.eval_deterministic).items()}
                 row = {f"bc/{k}": v.item() for k, v in out.items()} | {"bc/step": float(step)} | result
                 log_metrics(logger, record, row, frames=0, step=step)
         save_checkpoint(run_dir / "final.pt", {"actor": actor.state_dict(), "obs_norm": norm.state_dict(),

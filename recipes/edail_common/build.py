@@ -24,6 +24,7 @@ from edail_trl.trainer import DiscriminatorTrainer
 from edail_trl.transforms import AsymmetricReward
 
 from .config import Config
+from .devices import collector_devices, learner_device
 from .methods import METHODS, build_discriminator
 
 OBS, ACT = "observation", "action"
@@ -46,6 +47,7 @@ class Components:
     admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
     bootstrap_success: bool | str = False  # PPOUpdater.bootstrap_success of --bootstrap-success ...
     bootstrap_success_until: int = 0  # ... until this many frames (0: for the whole run)
+    device: torch.device = torch.device("cpu")  # the learner's: every module, buffer and optimiser state above
 
     @property
     def split(self) -> ExploratorySplit:
@@ -115,31 +117,37 @@ def expert_pairs(cfg: Config, demos: TensorDictBase | None = None) -> TensorDict
     return subset_demos(demos, cfg.demo_fraction, seed=cfg.seed, rng=cfg.demo_subset_rng).select(OBS, ACT)
 
 
-def build_split(cfg: Config) -> ExploratorySplit:
+def build_split(cfg: Config, device: torch.device | str = "auto") -> ExploratorySplit:
     """The exploratory split of ``cfg``: capacity, tau's lower clip, and the options that gate admission (the
-    support box, the task's admissibility entry). The loop and :mod:`restore` both build it here."""
-    return ExploratorySplit(capacity=cfg.edail.capacity, tau_min=cfg.edail.tau_min,
+    support box, the task's admissibility entry), its buffer on ``device``. The loop and :mod:`restore` both
+    build it here."""
+    return ExploratorySplit(capacity=cfg.edail.capacity, tau_min=cfg.edail.tau_min, device=device,
                             support_margin=cfg.research.explore_support_margin or None,
                             admit_key=ADMISSIBLE if cfg.research.explore_admissible else None)
 
 
-def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any) -> Components:
-    """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``."""
+def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
+                     device: torch.device | None = None) -> Components:
+    """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``, on
+    ``device`` (default: ``--device``'s). Networks are moved before their optimisers are made."""
+    device = learner_device(cfg.run.device) if device is None else device
     method = METHODS[cfg.method]
     actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                       action_spec=action_spec)
+    actor, critic = actor.to(device), critic.to(device)
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
+    disc = disc.to(device) if disc is not None else None
     admissible = admissible_rule(cfg.task) if cfg.research.explore_admissible else None  # fails before any frame
-    split = build_split(cfg)
+    split = build_split(cfg, device).to(device)
     trainer = build_trainer(cfg, disc, split)
     reward = AsymmetricReward(bias=cfg.edail.bias, reward_map=method.reward_map,
                               normalize_returns=cfg.edail.reward_norm, gamma=cfg.ppo.gamma,
-                              return_start=cfg.edail.reward_norm_start)
+                              return_start=cfg.edail.reward_norm_start).to(device)
     ppo = build_ppo(cfg, actor, critic)
     draws = cfg.research.reward_draws
     scorer = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else disc
     return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible,
-                      cfg.research.bootstrap_success, cfg.research.bootstrap_success_until)
+                      cfg.research.bootstrap_success, cfg.research.bootstrap_success_until, device)
 
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
@@ -245,13 +253,17 @@ def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: 
       The policy's weights are in shared memory: the first part of a batch is collected while the previous
       update is still changing them (every stored ``action_log_prob`` is the one of the weights that acted).
 
+    With an ``actor`` off the CPU (``--device cuda``) the collector acts with its own CPU copy of it
+    (:func:`~edail_common.devices.collector_devices`), refreshed after each update by
+    :func:`~edail_common.devices.sync_collector_policy`.
+
     Both multi-process modes build ``train_env``'s envs in the workers instead (``train_env`` is closed
     here; it served for the specs) and share ``vecnorm``'s statistics with them. Their step order across
     processes is the OS scheduler's, so they are not bit-reproducible.
     """
     if cfg.env.collector == "sync":
         return Collector(train_env, actor, frames_per_batch=cfg.env.frames_per_batch, total_frames=-1,
-                         auto_register_policy_transforms=False)
+                         auto_register_policy_transforms=False, **collector_devices(actor))
     stats = share_vecnorm_stats(vecnorm)
     train_env.close()
     workers = cfg.env.collector_workers
@@ -262,7 +274,7 @@ def make_collector(cfg: Config, train_env: TransformedEnv, actor: Any, vecnorm: 
     # create_env_kwargs travel to the workers with torch's pickler (shared memory stays shared); the env
     # function itself is cloudpickled, which would copy tensors bound into it.
     common = dict(create_env_kwargs=env_kwargs, frames_per_batch=cfg.env.frames_per_batch, total_frames=-1,
-                  num_threads=cfg.run.threads, auto_register_policy_transforms=False)
+                  num_threads=cfg.run.threads, auto_register_policy_transforms=False, **collector_devices(actor))
     if cfg.env.collector == "multisync":
         return MultiSyncCollector([make_train_env] * workers, actor, cat_results=0, **common)
     return MultiAsyncCollector([make_train_env] * workers, actor, **common)

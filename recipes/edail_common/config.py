@@ -30,6 +30,7 @@ import tyro
 from edail_trl.errors import InputError
 from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES, TRUNCATION_MODES
 
+from .devices import DEVICES
 from .methods import METHODS as _METHOD_TABLE
 from .methods import METHOD_FIXED_FIELDS, check_method_overrides, method_spec
 from .run_io import load_checkpoint
@@ -217,6 +218,9 @@ class RunConfig:
     keep_checkpoints: Annotated[Bool, opt("keep_checkpoints", "also keep checkpoint_<frames>.pt at every "
                                           "checkpoint, not just the last")] = False
     threads: Annotated[Int, opt("threads", "torch threads (tiny nets: 1 is fastest)")] = 1
+    device: Annotated[Literal[DEVICES], opt("device", "the learner's device: discriminator, actor/critic updates, "
+                                            "expert set, exploratory buffer, reward statistics (auto: cuda when "
+                                            "available); envs and collection stay on the CPU")] = "auto"
     progress: Annotated[Bool, opt("progress", "show a progress bar")] = True
 
 

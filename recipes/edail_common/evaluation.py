@@ -15,6 +15,7 @@ from edail_trl.normalization import StableVecNorm
 
 from .build import EVAL_SEED_OFFSET
 from .config import Config
+from .devices import acting_policy
 
 
 def first_episodes(policy: TensorDictModuleBase, env: EnvBase, *, deterministic: bool = False,
@@ -72,5 +73,5 @@ def evaluate_now(cfg: Config, actor: Any, eval_env: TransformedEnv, eval_vecnorm
     eval_env.set_seed(cfg.seed + EVAL_SEED_OFFSET + frames)
     with torch.random.fork_rng():
         torch.manual_seed(cfg.seed + frames)
-        result = evaluate(actor, eval_env, deterministic=cfg.run.eval_deterministic)
+        result = evaluate(acting_policy(actor), eval_env, deterministic=cfg.run.eval_deterministic)
     return {f"eval/{k}": v for k, v in result.items()}

@@ -25,6 +25,7 @@ from .bc_trainer import train_bc
 from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
                     expert_pairs, make_collector, make_envs, reseed_collector)
 from .config import Config
+from .devices import learner_device, sync_collector_policy, to_learner
 from .evaluation import evaluate_now
 from .methods import METHODS
 from .run_control import Report, RunControl
@@ -115,8 +116,9 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
     run = RunControl(cfg, report)  # the run's directory, config.json, the checkpoint to resume from
 
     # --- seeding ---------------------------------------------------------------------------------------
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # seeds the CUDA generators too
     torch.set_num_threads(cfg.run.threads)
+    device = learner_device(cfg.run.device)  # a missing GPU fails here, before any env is built
 
     # --- envs: training envs normalise observations in place; eval envs use a frozen copy of the stats ---
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
@@ -126,7 +128,7 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
     # --- demonstrations (raw observations; normalised with the live stats once per iteration) ----------
     demos_all = load_demos(cfg.demos or cfg.task)
     validate_demos(demos_all, train_env, source=str(demo_path(cfg.demos or cfg.task)))
-    expert = expert_pairs(cfg, demos_all)
+    expert = expert_pairs(cfg, demos_all)  # on the CPU: BC moves what it trains on, the loop below moves it once
     if expert.batch_size[0] < cfg.disc.batch_size:
         print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc.batch_size}: "
               "expert batches are drawn with replacement")
@@ -139,7 +141,8 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
         return result
 
     # --- components ----------------------------------------------------------------------------------
-    comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
+    comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec, device)
+    expert = expert.to(comps.device)
     collector = make_collector(cfg, train_env, comps.actor, vecnorm)
     run.resume(comps.stateful(), vecnorm)
     # Env states are not checkpointed: a resumed run starts fresh episodes, seeded from the checkpoint
@@ -155,12 +158,13 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
         while run.running():
             # 1. collect
             t0 = time.perf_counter()
-            batch = next(batches)
+            batch = to_learner(next(batches), comps.device)
             run.count(batch.numel())
             t1 = time.perf_counter()
             run.check_finite(batch, (OBS, ACT))  # before it reaches D, GAE, PPO
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
             metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm, run.frames)
+            sync_collector_policy(collector, comps.actor)
             t4 = time.perf_counter()
             run.check_losses(metrics)  # stop before a broken state can overwrite checkpoint.pt
             # 6. log / evaluate / checkpoint

@@ -81,9 +81,13 @@ class RunControl:
         self.boundary = self.frames // interval if interval else 0
 
     def restore_rng(self) -> None:
-        """The torch RNG state of the checkpoint resumed from (after the envs were reseeded from it)."""
+        """The torch RNG state of the checkpoint resumed from (after the envs were reseeded from it), and its
+        CUDA generators' where it saved them and this machine has as many GPUs."""
         if self.resumed is not None:
             torch.set_rng_state(self.resumed["rng"])
+            cuda = self.resumed.get("cuda_rng")
+            if cuda is not None and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+                torch.cuda.set_rng_state_all(list(cuda))
 
     def start(self, state: dict[str, Any], vecnorm: Any, evaluate: Evaluate) -> None:
         """Take what a checkpoint saves (``state``'s objects and ``vecnorm``) and how to evaluate; open the
@@ -162,6 +166,8 @@ class RunControl:
         state = {key: obj.state_dict() for key, obj in self._state.items()}
         state.update(vecnorm=self._vecnorm.state_dict(), frames=self.frames, iteration=self.iteration,
                      rng=torch.get_rng_state(), config=self.cfg.flat())
+        if torch.cuda.is_initialized():  # a GPU learner draws from the CUDA generators too
+            state["cuda_rng"] = torch.stack(torch.cuda.get_rng_state_all())
         save_checkpoint(path, state)
 
     # ----------------------------------------------------------------------------------------- the end

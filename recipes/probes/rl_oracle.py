@@ -26,6 +26,7 @@ import time
 import torch
 
 from edail_common.config import Config, parse_args
+from edail_common.devices import learner_device, sync_collector_policy, to_learner
 from edail_common.entry import recipe_defaults
 from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,
                                 reseed_collector)
@@ -53,12 +54,14 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
     run = RunControl(cfg, recorded={"oracle_reward": kind})
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.run.threads)
+    device = learner_device(cfg.run.device)
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
     actor, critic = make_actor_critic(train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1],
                                       hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
                                       action_spec=train_env.action_spec)
+    actor, critic = actor.to(device), critic.to(device)
     ppo = build_ppo(cfg, actor, critic)
-    scaler = (DiscountedReturnNormalizer(gamma=cfg.ppo.gamma, start=cfg.edail.reward_norm_start)
+    scaler = (DiscountedReturnNormalizer(gamma=cfg.ppo.gamma, start=cfg.edail.reward_norm_start).to(device)
               if cfg.edail.reward_norm else None)  # the main loop's
     collector = make_collector(cfg, train_env, actor, vecnorm)
     reseed_collector(cfg, collector, cfg.seed, running=False)
@@ -69,7 +72,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
         batches = iter(collector)
         while run.running():
             t0 = time.perf_counter()
-            batch = next(batches)
+            batch = to_learner(next(batches), device)
             run.count(batch.numel())
             t1 = time.perf_counter()
             reward = oracle_reward(batch, kind)
@@ -77,6 +80,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
                 reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
             batch["next", "reward"] = reward
             metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
+            sync_collector_policy(collector, actor)
             now = time.perf_counter()
             metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t1,
                                                      "time/fps": batch.numel() / (now - t0)})

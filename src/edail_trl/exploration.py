@@ -272,10 +272,14 @@ class ExploratorySplit(Transform):
         self._buffer.load_state_dict(state["buffer"])
         self._support = state.get("support")
         storage = self._buffer.storage
-        if getattr(storage, "device", None) == "auto" and getattr(storage, "initialized", False):
-            # a lazily-placed storage restored with contents keeps the placeholder "auto": pin it to the
-            # contents' device, or sampling from the restored buffer fails
-            storage.device = storage._storage.device
+        if getattr(storage, "initialized", False):
+            if getattr(storage, "device", None) == "auto":
+                # a lazily-placed storage restored with contents keeps the placeholder "auto": pin it to the
+                # contents' device, or sampling from the restored buffer fails
+                storage.device = storage._storage.device
+            elif storage._storage.device != torch.device(storage.device):
+                # a checkpoint read onto another device (``map_location``): the contents go where the buffer is
+                storage._storage = storage._storage.to(storage.device)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tau={self.tau:.4f}, tau_min={self.tau_min}, size={len(self)}/"
