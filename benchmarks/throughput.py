@@ -41,6 +41,7 @@ from edail_common.build import (
     obs_norm_options, reseed_collector, train_env_options,
 )
 from edail_common.config import COLLECTORS, Config, apply_preset
+from edail_common.devices import sync_collector_policy, to_learner
 from edail_common.entry import recipe_defaults
 from edail_common.loop import imitation_update
 from edail_trl.envs import make_gym_env
@@ -167,8 +168,8 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
                                **obs_norm_options(cfg), env_options=train_env_options(cfg))
     vecnorm = env_vecnorm(train_env)
     obs_dim, act_dim = train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1]
-    comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)
-    expert = expert_pairs(cfg)
+    comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec)  # on --device
+    expert = expert_pairs(cfg).to(comps.device)
     ppo_update: Callable[[Any], Any] = (lambda b: legacy_ppo_update(comps.ppo, b)) if kind.endswith("-before") \
         else comps.ppo.update
     if kind == "collect":
@@ -194,12 +195,14 @@ def bench_loop(cfg: Config, kind: str, frames: int) -> dict[str, Any]:
         # warm-up: one iteration, or one per async worker (they all start at once, so their first batches arrive
         # together; afterwards the queue is in its steady state)
         for _ in range(cfg.env.collector_workers if cfg.env.collector == "async" else 1):
-            step(next(it))
+            step(to_learner(next(it), comps.device))
+            sync_collector_policy(collector, comps.actor)
         clock = CpuClock(worker_pids(collector))
         done = 0
         while done < frames:
-            batch = next(it)
+            batch = to_learner(next(it), comps.device)  # the loop's one crossing to the learner
             step(batch)
+            sync_collector_policy(collector, comps.actor)
             done += batch.numel()
         wall, main, workers = clock.elapsed()
     finally:
@@ -243,6 +246,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--before", action="store_true", help="also time (c), (d) with the previous PPO minibatch loop")
     p.add_argument("--preset", default=None, help="config preset (e.g. 'smoke': tiny nets, for tests)")
     p.add_argument("--skip-raw", action="store_true")
+    p.add_argument("--device", default="cpu", help="comma-separated learner devices (cpu, cuda, auto); the (c) and "
+                   "(d) blocks run once per device, keyed '<block>[<collector>@<device>]' beyond the first")
     return p.parse_args(argv)
 
 
@@ -256,9 +261,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     over = {k: v for k, v in dict(num_envs=args.num_envs, frames_per_batch=args.frames_per_batch,
                                   collector_workers=args.workers).items() if v is not None}
     base = base.replace(task=args.task, logger="none", progress=False, **over)
+    devices = args.device.split(",")
     blocks: list[tuple[str, str]] = [] if args.skip_raw else [("raw", "-")]
     for m in modes:
         blocks += [("collect", m), ("ppo", m), ("edail", m)]
+        blocks += [(k, f"{m}@{d}") for d in devices[1:] for k in ("ppo", "edail")]
         if args.before and m == "sync":
             blocks += [("ppo-before", m), ("edail-before", m)]
     info = machine_info()
@@ -268,9 +275,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     runs: dict[str, list[dict[str, Any]]] = {f"{k}[{m}]": [] for k, m in blocks}
     for rep in range(args.repeats):
         for kind, mode in blocks:
-            name, _, workers = mode.partition(":")
-            cfg = base.replace(collector=name if mode != "-" else "sync",
-                                      collector_workers=int(workers) if workers else base.env.collector_workers)
+            collector, _, device = mode.partition("@")
+            name, _, workers = collector.partition(":")
+            cfg = base.replace(collector=name if mode != "-" else "sync", device=device or devices[0],
+                               collector_workers=int(workers) if workers else base.env.collector_workers)
             r = bench_raw(cfg, args.frames) if kind == "raw" else bench_loop(cfg, kind, args.frames)
             runs[f"{kind}[{mode}]"].append(r)
             print(f"  rep {rep} {kind:13s} {mode:9s} {r['frames'] / r['wall_s']:7.0f} frames/s  "
@@ -278,7 +286,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"2-core projection {r['frames'] / r['projected_s']:.0f})", flush=True)
     summary = {k: summarise(v) for k, v in runs.items()}
     info["loadavg_end"] = list(os.getloadavg())
-    out: dict[str, Any] = dict(task=args.task, num_envs=base.env.num_envs, frames_per_batch=base.env.frames_per_batch,
+    out: dict[str, Any] = dict(task=args.task, devices=devices, num_envs=base.env.num_envs, frames_per_batch=base.env.frames_per_batch,
                                collector_workers=base.env.collector_workers, frames=args.frames, repeats=args.repeats,
                                machine=info, blocks=summary, runs=runs, modes={})
     raw = summary.get("raw[-]", {}).get("fps")

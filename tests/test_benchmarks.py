@@ -30,7 +30,7 @@ def _run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
 def test_throughput_runs_on_a_tiny_budget(tmp_path: Path) -> None:
     path = tmp_path / "t.json"
     _run(["benchmarks/throughput.py", "--preset", "smoke", "--num-envs", "4", "--frames-per-batch", "256",
-          "--frames", "256", "--collector", "sync,async:1", "--json", str(path)])
+          "--frames", "256", "--collector", "sync,async:1", "--device", "cpu,auto", "--json", str(path)])
     out = json.loads(path.read_text())
     for key in ("raw_fps", "collect_fps", "ppo_fps", "edail_fps"):
         assert out[key] > 0, key
@@ -41,6 +41,8 @@ def test_throughput_runs_on_a_tiny_budget(tmp_path: Path) -> None:
     # worker CPU is accounted for the multi-process collectors only
     assert out["blocks"]["collect[sync]"]["worker_cpu_ms_per_frame"] == 0
     assert out["blocks"]["collect[async:1]"]["worker_cpu_ms_per_frame"] > 0
+    # the learner's second device times (c) and (d) again, under its own keys
+    assert out["devices"] == ["cpu", "auto"] and out["blocks"]["edail[sync@auto]"]["fps"] > 0
 
 
 def test_memory_runs_on_a_tiny_budget(tmp_path: Path) -> None:
@@ -109,3 +111,8 @@ def test_multiprocess_collectors_train_and_resume(tmp_path: Path, collector: str
     train(resumed)
     rows = [json.loads(line) for line in (tmp_path / "b" / cfg.name / "metrics.jsonl").read_text().splitlines()]
     assert [r["frames"] for r in rows if "time/fps" in r] == [1536]
+
+
+def test_the_gpu_check_script_parses() -> None:
+    out = subprocess.run(["bash", "-n", "benchmarks/gpu_check.sh"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
