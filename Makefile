@@ -12,7 +12,7 @@ ARGS      ?=
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q $(CONSTRAINT) -e ".[test,grid]"
+	$(BIN)/pip install -q $(CONSTRAINT) -e ".[test,grid,minari]"
 	touch $@
 
 setup: $(BIN)/.installed

@@ -279,8 +279,8 @@ class Config:
     seed: Annotated[Int, opt("seed", "seeds torch, the demo subset and the envs (env i gets seed + i)")] = 0
     total_frames: Annotated[Int, opt("total_frames", "environment steps to train for (Table I 'Env "
                                      "Steps')")] = 5_000_000
-    demos: Annotated[Optional[str], opt("demos", "path of a demonstration .npz; default: the task's shipped "
-                                        "dataset")] = None
+    demos: Annotated[Optional[str], opt("demos", "path of a demonstration .npz, or minari:<dataset_id> (a local "
+                                        "Minari dataset); default: the task's shipped dataset")] = None
     demo_fraction: Annotated[float, opt("demo_fraction", "fraction of the demonstration pairs used (paper: 0.01 "
                                         "or 0.1)")] = 0.01
     demo_subset_rng: Annotated[Literal["torch", "numpy"], opt(

@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import VecNormV2
 
 from edail_trl import normalize_observation
-from edail_trl.data import demo_path, load_demos, validate_demos
+from edail_trl.data import demo_source, load_demos, validate_demos
 
 from .bc_trainer import train_bc
 from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
@@ -127,7 +127,7 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
 
     # --- demonstrations (raw observations; normalised with the live stats once per iteration) ----------
     demos_all = load_demos(cfg.demos or cfg.task)
-    validate_demos(demos_all, train_env, source=str(demo_path(cfg.demos or cfg.task)))
+    validate_demos(demos_all, train_env, source=demo_source(cfg.demos or cfg.task))
     expert = expert_pairs(cfg, demos_all)  # on the CPU: BC moves what it trains on, the loop below moves it once
     if expert.batch_size[0] < cfg.disc.batch_size:
         print(f"[edail] {expert.batch_size[0]} expert pairs < disc_batch_size {cfg.disc.batch_size}: "

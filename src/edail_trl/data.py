@@ -25,10 +25,18 @@ import torch
 from tensordict import TensorDict
 
 from edail_trl.errors import InputError
+from edail_trl.minari_io import MINARI_PREFIX, read_minari_dataset
 
 DEMO_DIR = Path(__file__).parent / "assets" / "demos"
 SUBSET_RNGS = ("torch", "numpy")  # subset_demos(rng=...): torch.randperm, or the reference's numpy shuffle
 ARRAY_KEYS = ("observation", "action", "next_observation", "done", "episode")
+
+
+def demo_source(path_or_task: str | Path) -> str:
+    """How errors name the demonstrations of ``path_or_task``: a ``minari:<dataset_id>`` as given, else the file
+    :func:`demo_path` reads."""
+    text = str(path_or_task)
+    return text if text.startswith(MINARI_PREFIX) else str(demo_path(path_or_task))
 
 
 def demo_path(path_or_task: str | Path) -> Path:
@@ -99,11 +107,15 @@ def load_demos(path_or_task: str | Path, *, env=None) -> TensorDict:
     ``("next", "done") [N, 1]`` (bool, TorchRL's trailing-1 layout), ``episode [N]`` (int64).
 
     Args:
-        path_or_task: a ``.npz`` path or a task name (``"fetchpush"``, ``"maze2d"``, ``"fetchpush-v4"``).
+        path_or_task: a ``.npz`` path, a task name (``"fetchpush"``, ``"maze2d"``, ``"fetchpush-v4"``), or
+            ``"minari:<dataset_id>"``: a local Minari dataset (:mod:`edail_trl.minari_io`).
         env: a TorchRL env of the task; if given, :func:`validate_demos` runs with the file name in errors.
     """
-    path = demo_path(path_or_task)
-    data = read_demos(path)
+    source = demo_source(path_or_task)
+    if source.startswith(MINARI_PREFIX):
+        data = read_minari_dataset(source[len(MINARI_PREFIX):])
+    else:
+        data = read_demos(path_or_task)
     n = len(data["observation"])
     td = TensorDict(
         {
@@ -118,7 +130,7 @@ def load_demos(path_or_task: str | Path, *, env=None) -> TensorDict:
         batch_size=[n],
     )
     if env is not None:
-        validate_demos(td, env, source=str(path))
+        validate_demos(td, env, source=source)
     return td
 
 

@@ -8,6 +8,7 @@ Usage::
     python -m edail_trl.make_demos --task handrotate                # CEM gaits picked by simulation, 10,000
     python -m edail_trl.make_demos --task antreach                  # CEM gaits, replanned by simulation, 25,000
     python -m edail_trl.make_demos --task fetchpush --expert closed-loop --pairs 2000 --out /tmp/x.npz
+    python -m edail_trl.make_demos --export-minari hopper             # the shipped demos as a Minari dataset
 
 Episodes run in the task's own gymnasium env (the one ``make_env`` wraps), so the stored observations are
 exactly what the learner sees. Only successful episodes are kept: for end-on-success tasks the episode ends
@@ -28,8 +29,10 @@ from typing import Sequence
 import numpy as np
 from tqdm import tqdm
 
-from edail_trl.data import DEMO_DIR, save_demos
-from edail_trl.envs import make_gym_env
+from edail_trl.data import DEMO_DIR, demo_source, read_demos, save_demos
+from edail_trl.envs import make_gym_env, task_spec
+from edail_trl.errors import InputError
+from edail_trl.minari_io import MINARI_PREFIX, write_minari_dataset
 from edail_trl.experts import SCRIPTED, make_expert, run_episode
 
 #: the paper's full dataset sizes (Table II); fetchpush-v4 has no paper counterpart (400 × 50 steps);
@@ -117,9 +120,40 @@ def _end_on_success(task: str) -> bool:
     return task_spec(task).end_on_success
 
 
-def main(argv: Sequence[str] | None = None) -> Path:
+def export_minari(task: str, demos: str | Path | None = None, dataset_id: str | None = None,
+                  root: str | Path | None = None) -> str:
+    """Write the demonstrations of ``task`` (its shipped file, or ``demos``) as the local Minari dataset
+    ``dataset_id`` (default ``edail_trl/<task>/expert-v0``) with the env's own observation and action spaces and
+    a description of how to make the env; returns the ``minari:<dataset_id>`` that ``--demos`` takes."""
+    spec = task_spec(task)
+    arrays = read_demos(demos or task)
+    env = make_gym_env(task)
+    try:
+        time_limit = env.get_wrapper_attr("_max_episode_steps")
+    except AttributeError:
+        time_limit = None
+    dataset_id = dataset_id or f"edail_trl/{task}/expert-v0"
+    expert = str(arrays["expert"]) if "expert" in arrays else "unknown"
+    write_minari_dataset(
+        dataset_id, arrays, observation_space=env.observation_space, action_space=env.action_space,
+        time_limit=time_limit, algorithm_name=f"edail_trl expert: {expert}",
+        description=(f"edail_trl demonstrations of task {task!r} ({spec.description}) from "
+                     f"{Path(demo_source(demos or task)).name}; the env is edail_trl.envs.make_gym_env({task!r}) "
+                     f"(a TorchRL env: make_env({task!r})). Rewards are not recorded (0)."), root=root)
+    env.close()
+    return f"{MINARI_PREFIX}{dataset_id}"
+
+
+def main(argv: Sequence[str] | None = None) -> Path | str:
     parser = argparse.ArgumentParser(prog="python -m edail_trl.make_demos", description=__doc__.split("\n")[0])
-    parser.add_argument("--task", required=True, choices=sorted(SCRIPTED))
+    parser.add_argument("--task", choices=sorted(SCRIPTED), help="generate this task's demonstrations")
+    minari = parser.add_argument_group("Minari export (instead of generating)")
+    minari.add_argument("--export-minari", metavar="TASK", default=None,
+                        help="write TASK's demonstrations as a local Minari dataset")
+    minari.add_argument("--demos", default=None, help="the .npz to export (default: TASK's shipped file)")
+    minari.add_argument("--dataset-id", default=None, help="default: edail_trl/<TASK>/expert-v0")
+    minari.add_argument("--minari-root", default=None,
+                        help="default: MINARI_DATASETS_PATH, else ~/.minari/datasets")
     parser.add_argument(
         "--expert", default=None, help="phased | closed-loop | bfs | planner | gait (default: the task's first)"
     )
@@ -134,6 +168,15 @@ def main(argv: Sequence[str] | None = None) -> Path:
         help="record whole time-limit episodes (push continues after success), as DRAIL's raw recording",
     )
     args = parser.parse_args(argv)
+    if args.export_minari is not None:
+        try:
+            name = export_minari(args.export_minari, args.demos, args.dataset_id, args.minari_root)
+        except (InputError, ValueError) as err:  # a bad task name, demo file or dataset id: one line
+            parser.exit(2, f"{parser.prog}: error: {err}\n")
+        print(f"wrote the Minari dataset {name[len(MINARI_PREFIX):]}; train from it with --demos {name}")
+        return name
+    if args.task is None:
+        parser.error("--task (or --export-minari TASK) is required")
     arrays, stats = generate(
         args.task,
         expert=args.expert,
