@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from run_logs import RETURN_TASKS, aggregate, read_curve, read_rows, save_figure, task_metric
+from run_logs import aggregate, read_curve, read_rows, save_figure, task_metric
+
+from edail_trl.errors import InputError, run_command
 
 DEFAULT_GROUP_BY = ("task", "method", "demo_fraction")
 
@@ -48,7 +50,10 @@ def find_runs(roots: list[Path]) -> list[Path]:
 
 def load_run(path: Path, metric: str | None = None) -> RunData | None:
     """The evaluations of ``metric`` (default: the task's) in one run, or None if it has none yet."""
-    config = json.loads((path / "config.json").read_text())
+    try:
+        config = json.loads((path / "config.json").read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InputError(f"{path / 'config.json'}: not a run's JSON config ({type(error).__name__})") from None
     metric = metric or task_metric(config["task"])
     rows = read_rows(path)
     last = max((int(r["frames"]) for r in rows), default=0)
@@ -180,7 +185,9 @@ def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | 
     """Aggregate ``roots`` into the markdown file ``out`` and the PNGs; returns the table rows."""
     runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None]
     if not runs:
-        raise SystemExit(f"no run with evaluations under {', '.join(map(str, roots))}")
+        missing = [str(r) for r in roots if not Path(r).exists()]
+        raise InputError(f"no run directory {', '.join(missing)}" if missing else
+                         f"no run with evaluations under {', '.join(map(str, roots))}")
     rows = summarize(runs, budgets, group_by)
     figures = []
     if plots:
@@ -211,4 +218,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 from run_logs import read_rows
 
+from edail_trl.errors import InputError, run_command
+
 WALL_CLOCK_PREFIXES = ("time/",)
 
 
@@ -55,7 +57,7 @@ def report(a: list[dict], b: list[dict], ignore: tuple[str, ...] = WALL_CLOCK_PR
     """One line: the shared rows and frames, where the logs part and on which metrics, and the metrics only
     one log has."""
     if not a or not b:
-        raise ValueError(f"a log is empty ({len(a)} and {len(b)} rows)")
+        raise InputError(f"a log is empty ({len(a)} and {len(b)} rows)")
     keys = compared_keys(a, b, ignore)
     n = shared_prefix(a, b, ignore)
     line = f"{n} identical rows of {len(a)} and {len(b)}"
@@ -86,4 +88,4 @@ def main(argv: list[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

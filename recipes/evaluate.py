@@ -39,6 +39,7 @@ from edail_common.run_io import load_checkpoint
 
 from edail_trl import load_policy
 from edail_trl.envs import make_env
+from edail_trl.errors import InputError, run_command
 from edail_trl.policy_io import POLICY_FORMAT
 
 LOG_STD = "module.0.module.log_std"  # the actor's state-independent log-std in its state_dict
@@ -55,11 +56,11 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 200, *, deterministic:
     ``action_std_from``: another checkpoint of the same task whose action log-std replaces this one's (the
     action means stay this checkpoint's), to tell a change of the noise from a change of the means."""
     if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+        raise InputError(f"episodes must be >= 1, got {episodes}")
     state = load_checkpoint(path)
     if state.get("format") == POLICY_FORMAT:  # a policy file: it normalises the env's raw observations itself
         if normaliser_from is not None or action_std_from is not None:
-            raise ValueError(f"{path}: --normaliser-from / --action-std-from need a training checkpoint, "
+            raise InputError(f"{path}: --normaliser-from / --action-std-from need a training checkpoint, "
                              "not a policy file")
         actor, meta = load_policy(path, deterministic=deterministic), state["metadata"]
         # the FetchPush arm's physics the policy was trained in (files from before the option: the default)
@@ -95,7 +96,7 @@ def summarise(results: list[dict[str, float]]) -> dict[str, float]:
     {'checkpoints': 2.0, 'success_rate_mean': 0.6, 'success_rate_std': 0.1, 'success_se_of_mean': 0.025, 'first_frames': 1.0, 'last_frames': 2.0}
     """
     if not results:
-        raise ValueError("summarise needs at least one evaluation")
+        raise InputError("summarise needs at least one evaluation")
     rates = [r["success_rate"] for r in results]
     n = len(rates)
     return {"checkpoints": float(n), "success_rate_mean": statistics.fmean(rates),
@@ -107,7 +108,7 @@ def summarise(results: list[dict[str, float]]) -> dict[str, float]:
 def _adversarial_checkpoint(path: str | Path) -> dict:
     ckpt = load_checkpoint(path)
     if not {"actor", "vecnorm"} <= set(ckpt):  # a BC final.pt has the actor and the demonstrations' normaliser
-        raise ValueError(f"{path}: needs an adversarial run's checkpoint ('actor' and 'vecnorm'); "
+        raise InputError(f"{path}: needs an adversarial run's checkpoint ('actor' and 'vecnorm'); "
                          "a BC run evaluates itself at its end")
     return ckpt
 
@@ -141,4 +142,4 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

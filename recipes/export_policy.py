@@ -13,6 +13,8 @@ from pathlib import Path
 from edail_common.restore import export_policy
 from edail_common.run_io import load_checkpoint
 
+from edail_trl.errors import run_command
+
 
 def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -25,4 +27,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

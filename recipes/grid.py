@@ -35,6 +35,8 @@ from typing import Any
 from edail_common.config import run_name
 from edail_common.grid_trial import run_state, run_trial
 
+from edail_trl.errors import run_command
+
 RECIPES = Path(__file__).resolve().parent
 STATES = ("done", "resume", "new")
 
@@ -258,4 +260,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_command(main))

@@ -13,6 +13,8 @@ from pathlib import Path
 
 from run_logs import draw, group_name, read_curve, save_figure
 
+from edail_trl.errors import run_command
+
 
 def plot(run_dirs: list[Path], metric: str, out: Path, title: str | None = None, *, per_seed: bool = False,
          reference: float | None = None, reference_label: str = "paper") -> None:
@@ -45,4 +47,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

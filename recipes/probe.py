@@ -10,6 +10,8 @@ import importlib
 import sys
 from pathlib import Path
 
+from edail_trl.errors import run_command
+
 PROBES = sorted(p.stem for p in (Path(__file__).resolve().parent / "probes").glob("*.py") if p.stem != "__init__")
 
 
@@ -36,4 +38,4 @@ def main(argv: list[str] | None = None) -> object:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -28,6 +28,8 @@ from pathlib import Path
 
 from run_logs import read_rows, run_name, window_means
 
+from edail_trl.errors import InputError, run_command
+
 LAST_WINDOW = {"d_expert": "disc/d_expert", "d_agent": "disc/d_agent", "d_exploratory": "disc/d_exploratory",
                "entropy": "ppo/entropy", "value_loss": "ppo/loss_critic", "buffer": "disc/buffer_size"}
 
@@ -47,7 +49,7 @@ def summarise_run(rows: list[dict], *, until: float, window: float, takeoff: flo
     """The screening row of one run's metrics (see the module docstring)."""
     rows = [r for r in rows if r["frames"] <= until]
     if not rows:
-        raise ValueError(f"no row at or before {until:g} frames")
+        raise InputError(f"no row at or before {until:g} frames")
     last = max(r["frames"] for r in rows)
     end = until if math.isfinite(until) else last + 1  # the last window is [end - window, end), as window_means
     start = end - window
@@ -93,4 +95,4 @@ def main(argv: list[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

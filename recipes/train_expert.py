@@ -44,7 +44,9 @@ from gymnasium.vector import AutoresetMode
 from torchrl.collectors import Collector
 from torchrl.envs import ClipTransform, Compose, DoubleToFloat, GymWrapper, RewardSum, TransformedEnv, VecNormV2
 
+from edail_trl.errors import run_command
 from edail_trl.experts.rl import ENV_IDS, build_policy, expert_state
+from edail_trl.files import load_torch_file
 from edail_trl.normalization import StableVecNorm
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater
@@ -127,7 +129,7 @@ def loc_scale_from_state(vecnorm_state: dict, eps: float = 1e-4) -> tuple[torch.
 def export_checkpoint(args: argparse.Namespace, out: Path) -> dict:
     """Resumable checkpoint (``--export-from``) → expert file at ``out``, evaluated on ``--eval-episodes``."""
     env_id = ENV_IDS[args.task]
-    st = torch.load(args.export_from, map_location="cpu", weights_only=True)
+    st = load_torch_file(args.export_from, "checkpoint")
     prefix = "module.0.module."
     net_state = {k[len(prefix):]: v for k, v in st["actor"].items() if k.startswith(prefix)}
     obs_dim, act_dim = net_state["body.0.weight"].shape[1], net_state["mean.weight"].shape[0]
@@ -230,7 +232,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     frames, best, history, t_train = 0, -math.inf, [], 0.0
     if args.resume and ckpt.exists():
-        st = torch.load(ckpt, map_location="cpu", weights_only=True)
+        st = load_torch_file(ckpt, "checkpoint")
         actor.load_state_dict(st["actor"])
         critic.load_state_dict(st["critic"])
         ppo.load_state_dict(st["ppo"])
@@ -333,4 +335,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

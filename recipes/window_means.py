@@ -15,12 +15,14 @@ from pathlib import Path
 
 from run_logs import read_rows, run_name, window_means
 
+from edail_trl.errors import InputError, run_command
+
 
 def markdown_table(runs: list[tuple[str, dict[int, float]]], window: float, scale: float, digits: int) -> str:
     """One row per run, one column per window that any run reached; '–' where a run has no value."""
     windows = sorted({k for _, means in runs for k in means})
     if not windows:
-        raise ValueError("no run logged the metric")
+        raise InputError("no run logged the metric")
     header = ["run"] + [f"{k * window / 1e6:g}–{(k + 1) * window / 1e6:g}M" for k in windows]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, means in runs:
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> str:
     if not any(means for _, means in runs):
         group = args.metric.split("/")[0] + "/"
         logged = sorted({k for r in rows.values() for row in r for k in row if k.startswith(group)})
-        raise ValueError(f"no run logged the metric {args.metric!r}; their {group} metrics: "
+        raise InputError(f"no run logged the metric {args.metric!r}; their {group} metrics: "
                          + (", ".join(logged) or "none"))
     table = markdown_table(runs, args.window, args.scale, args.digits)
     print(table)
@@ -50,4 +52,4 @@ def main(argv: list[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -141,21 +141,21 @@ def test_fetchpush_command_runs_the_tuned_preset_and_reference_undoes_it() -> No
 
 
 def test_config_errors_name_the_field() -> None:
-    with pytest.raises(ValueError, match="demo_fraction must be in \\(0, 1\\]"):
+    with pytest.raises(ValueError, match="--demo-fraction must be in \\(0, 1\\]"):
         Config.from_flat(demo_fraction=0.0)
-    with pytest.raises(ValueError, match="bias must be finite"):
+    with pytest.raises(ValueError, match="--bias must be finite"):
         Config.from_flat(bias=float("inf"))
-    with pytest.raises(ValueError, match="tau_min must be in \\[0, 1\\]"):
+    with pytest.raises(ValueError, match="--tau-min must be in \\[0, 1\\]"):
         Config.from_flat(tau_min=1.5)
     with pytest.raises(ValueError, match="unknown preset 'fast'; valid presets: smoke"):
         parse_args(Config(), ["--preset", "fast"])
-    with pytest.raises(ValueError, match="num_envs must be positive"):
+    with pytest.raises(ValueError, match="--num-envs must be > 0, got 0"):
         Config.from_flat(num_envs=0)
-    with pytest.raises(ValueError, match="reward_draws must be positive, got 0"):
+    with pytest.raises(ValueError, match="--reward-draws must be > 0, got 0"):
         Config.from_flat(reward_draws=0)
-    with pytest.raises(ValueError, match="obs_norm_decay must be in \\(0, 1\\]"):
+    with pytest.raises(ValueError, match="--obs-norm-decay must be in \\(0, 1\\]"):
         Config.from_flat(obs_norm_decay=0.0)
-    with pytest.raises(ValueError, match="obs_clip must be finite and >= 0"):
+    with pytest.raises(ValueError, match="--obs-clip must be >= 0, got -1.0"):
         Config.from_flat(obs_clip=-1.0)
 
 
@@ -312,7 +312,7 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
     inside = ((batch["observation"] - first).abs() <= 0.5 + 1e-4).all(-1, keepdim=True)
     assert batch["exploratory"][0, 0].item() and torch.equal(batch["exploratory"], inside)
     assert 0 < inside.sum() < inside.numel()  # the gate removed some pairs D would have admitted
-    with pytest.raises(ValueError, match="explore_support_margin must be finite and >= 0"):
+    with pytest.raises(ValueError, match="--explore-support-margin must be >= 0, got -0.5"):
         Config.from_flat(explore_support_margin=-0.5)
 
 
@@ -485,7 +485,7 @@ def test_bootstrap_success_until_switches_the_ppo_update_to_true_terminals(tmp_p
     assert [Components(*[None] * 7, bootstrap_success=b, bootstrap_success_until=u).bootstraps_success(f)
             for b, u, f in [(True, 0, 10**9), (False, 0, 1), (True, 100, 99), (True, 100, 100)]] == [
         True, False, True, False]
-    with pytest.raises(ValueError, match="bootstrap_success_until must be >= 0 frames, got -1"):
+    with pytest.raises(ValueError, match="--bootstrap-success-until must be >= 0, got -1"):
         Config.from_flat(bootstrap_success_until=-1)
 
 

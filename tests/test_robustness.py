@@ -183,7 +183,7 @@ def test_non_finite_observation_in_a_batch_stops_before_the_update(tmp_path: Pat
     # the command line's own errors, reported by tyro (a framed message on stderr, status 2)
     (["--method", "nope"], "invalid choice 'nope' for argument '--method'"),
     (["--progress", "maybe"], "expected a boolean (true/false), got 'maybe'"),
-    (["--demo-fraction", "0"], "demo_fraction must be in (0, 1], got 0.0"),
+    (["--demo-fraction", "0"], "--demo-fraction must be in (0, 1], got 0.0"),
     (["--bogus", "1"], "Unrecognized options: --bogus"),
     # input errors found after parsing: "<prog>: error: <message>", as argparse writes them
     (["--method", "drail", "--bias", "0.4"], "edail_fetchpush.py: error: --method drail fixes bias = 0.0; drop --bias"),
@@ -205,3 +205,111 @@ def test_bad_input_ends_with_a_message_status_2_and_no_traceback(tmp_path: Path,
     assert out.returncode == 2
     assert message.replace("RUN", str(tmp_path)) in out.stderr
     assert "Traceback" not in out.stderr
+
+
+# ------------------------------------------------------------------------------ every command's error path
+# Each command of the docs, given a missing input file (MISSING) and a corrupt one (CORRUPT, 16 zero bytes under
+# the name the command expects): "<prog>: error: <message>" on stderr, status 2, no traceback.
+COMMANDS = {
+    "evaluate": (["recipes/evaluate.py", "{F}"], "evaluate.py: error:"),
+    "export_policy": (["recipes/export_policy.py", "{F}", "{T}/policy.pt"], "export_policy.py: error:"),
+    "probe": (["recipes/probe.py", "push_failures", "{F}"], "probe.py push_failures: error:"),
+    "screening_summary": (["recipes/screening_summary.py", "{F}"], "screening_summary.py: error:"),
+    "compare_logs": (["recipes/compare_logs.py", "{F}", "{F}"], "compare_logs.py: error:"),
+    "window_means": (["recipes/window_means.py", "{F}"], "window_means.py: error:"),
+    "plot_curves": (["recipes/plot_curves.py", "{F}", "--out", "{T}/c.png"], "plot_curves.py: error:"),
+    "aggregate": (["recipes/aggregate.py", "{F}", "--out", "{T}/r.md", "--no-plots"], "aggregate.py: error:"),
+    "train_expert": (["recipes/train_expert.py", "--task", "hopper", "--export-from", "{F}", "--out", "{T}/e.pt"],
+                     "train_expert.py: error:"),
+    "recipe --resume": (["recipes/edail_maze2d.py", "--resume", "{F}"], "edail_maze2d.py: error:"),
+    "recipe --demos": (["recipes/edail_maze2d.py", "--demos", "{F}", "--preset", "smoke", "--logger", "none",
+                        "--output-dir", "{T}/runs"], "edail_maze2d.py: error:"),
+    "make_demos": (["-m", "edail_trl.make_demos", "--export-minari", "maze2d", "--demos", "{F}", "--minari-root",
+                    "{T}/minari"], "python -m edail_trl.make_demos: error:"),
+    "experts.rl": (["-m", "edail_trl.experts.rl", "--task", "hopper", "--expert", "{F}", "--out", "{T}/d.npz"],
+                   "python -m edail_trl.experts.rl: error:"),
+    "ant_gait": (["recipes/expert_search/ant_gait.py", "--params", "{F}", "--evaluate", "1"], "ant_gait.py: error:"),
+}
+SUFFIX = {"screening_summary": ".jsonl", "compare_logs": ".jsonl", "window_means": ".jsonl", "plot_curves": "",
+          "aggregate": "", "recipe --demos": ".npz", "make_demos": ".npz", "ant_gait": ".npz"}
+
+
+def _input(kind: str, name: str, tmp_path: Path) -> Path:
+    path = tmp_path / f"input{SUFFIX.get(name, '.pt')}"
+    if kind == "corrupt":
+        if name in ("plot_curves", "aggregate"):  # a run directory whose log is damaged
+            path.mkdir()
+            (path / "metrics.jsonl").write_bytes(b"\x00" * 16 + b"\n{")
+            (path / "config.json").write_bytes(b"\x00" * 16)
+        else:
+            path.write_bytes(b"\x00" * 16)
+    return path
+
+
+@pytest.mark.parametrize("kind", ["missing", "corrupt"])
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_command_ends_a_bad_input_file_with_one_line(tmp_path: Path, name: str, kind: str) -> None:
+    import subprocess
+
+    if name == "make_demos":
+        pytest.importorskip("minari", reason="the minari extra is not installed")
+    args, prefix = COMMANDS[name]
+    path = _input(kind, name, tmp_path)
+    argv = [a.replace("{F}", str(path)).replace("{T}", str(tmp_path)) for a in args]
+    out = subprocess.run([sys.executable, *argv], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr[-3000:]
+    assert "Traceback" not in out.stderr, out.stderr[-3000:]
+    line = next(line for line in out.stderr.splitlines() if line.startswith(prefix))
+    assert str(path) in line or "no run" in line, line
+
+
+def test_every_numeric_field_has_a_range() -> None:
+    from edail_common.config import NUMERIC_RANGES, RANGE_RULES
+
+    numeric = {k for k, v in Config.from_flat(task="fetchpush").flat().items()
+               if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    assert numeric == set(NUMERIC_RANGES)
+    assert set(NUMERIC_RANGES.values()) <= set(RANGE_RULES)
+
+
+@pytest.mark.parametrize("flat, message", [
+    (dict(ppo_lr=-1e-4), "--ppo-lr must be > 0, got -0.0001"),
+    (dict(disc_lr=0.0), "--disc-lr must be > 0, got 0.0"),
+    (dict(entropy_coeff=-0.1), "--entropy-coeff must be >= 0, got -0.1"),
+    (dict(gamma=1.5), "--gamma must be in [0, 1], got 1.5"),
+    (dict(ppo_epochs=0), "--ppo-epochs must be > 0, got 0"),
+    (dict(seed=-1), "--seed must be >= 0, got -1"),
+    (dict(clip_epsilon=float("nan")), "--clip-epsilon must be > 0, got nan"),
+    (dict(log_std_init=float("inf")), "--log-std-init must be finite, got inf"),
+])
+def test_an_out_of_range_value_names_its_flag(flat: dict, message: str) -> None:
+    with pytest.raises(InputError) as err:
+        Config.from_flat(task="fetchpush", **flat)
+    assert str(err.value) == message
+
+
+def test_a_non_numeric_demo_array_is_refused(tmp_path: Path) -> None:
+    path = write_demos(tmp_path / "text.npz", observation=np.full((8, 6), "a"))
+    with pytest.raises(InputError, match=r"text\.npz: key 'observation' has dtype <U1; demonstrations must be"):
+        load_demos(path)
+
+
+def test_resume_from_a_policy_file_says_what_it_was_given(tmp_path: Path) -> None:
+    from edail_trl import save_policy
+    from edail_trl.normalization import FrozenObservationNorm
+    from edail_trl.policies import make_actor_critic
+
+    actor, _ = make_actor_critic(6, 2, hidden=8)
+    norm = FrozenObservationNorm(torch.zeros(6), torch.ones(6))
+    save_policy(tmp_path / "policy.pt", actor.state_dict(), norm, hidden=8, task="maze2d")
+    with pytest.raises(InputError, match=r"policy\.pt is a policy file .*not a run's checkpoint: resume from "
+                                         r"<run>/checkpoint\.pt or final\.pt"):
+        parse_args(Config(), ["--resume", str(tmp_path / "policy.pt")])
+
+
+def test_an_output_directory_that_cannot_be_made_fails_before_any_work(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("not a directory")
+    cfg = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(output_dir=str(tmp_path / "file" / "runs"),
+                                                                         logger="none", progress=False)
+    with pytest.raises(InputError, match=r"cannot write the run directory .*file/runs/.*\(--output-dir\)"):
+        train(cfg)

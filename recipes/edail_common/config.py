@@ -33,7 +33,7 @@ from edail_trl.ppo import SUCCESS_BOOTSTRAP_MODES, TRUNCATION_MODES
 from .devices import DEVICES
 from .methods import METHODS as _METHOD_TABLE
 from .methods import METHOD_FIXED_FIELDS, check_method_overrides, method_spec
-from .run_io import load_checkpoint
+from .run_io import load_run_checkpoint
 
 METHODS = tuple(_METHOD_TABLE)
 LOGGERS = ("wandb", "csv", "none")
@@ -361,36 +361,15 @@ class Config:
                              f"{v['bootstrap_truncation']!r}")
         if v["bootstrap_success"] not in SUCCESS_BOOTSTRAP_MODES:
             raise InputError(f"bootstrap_success must be false, true or positive, got {v['bootstrap_success']!r}")
-        if v["bootstrap_success_until"] < 0:
-            raise InputError(f"bootstrap_success_until must be >= 0 frames, got {v['bootstrap_success_until']}")
-        if not math.isfinite(v["bias"]):
-            raise InputError(f"bias must be finite, got {v['bias']}")
-        if not 0.0 < v["demo_fraction"] <= 1.0:
-            raise InputError(f"demo_fraction must be in (0, 1], got {v['demo_fraction']}")
-        if not (math.isfinite(v["init_noise"]) and v["init_noise"] >= 0.0):
-            raise InputError(f"init_noise must be finite and >= 0, got {v['init_noise']}")
-        if not 0.0 <= v["tau_min"] <= 1.0:
-            raise InputError(f"tau_min must be in [0, 1], got {v['tau_min']}")
-        if not (math.isfinite(v["explore_support_margin"]) and v["explore_support_margin"] >= 0.0):
-            raise InputError(f"explore_support_margin must be finite and >= 0 (0: off), got "
-                             f"{v['explore_support_margin']}")
-        for name in ("total_frames", "num_envs", "frames_per_batch", "disc_hidden", "disc_depth",
-                     "disc_batch_size", "disc_epochs", "disc_num_samples", "reward_draws", "disc_min_steps",
-                     "explore_capacity", "ppo_hidden", "ppo_epochs", "ppo_minibatches", "eval_episodes", "threads",
-                     "bc_steps", "bc_batch_size", "collector_workers"):
-            if v[name] <= 0:
-                raise InputError(f"{name} must be positive, got {v[name]}")
+        for name, rule in NUMERIC_RANGES.items():
+            check, text = RANGE_RULES[rule]
+            if not check(v[name]):
+                raise InputError(f"--{name.replace('_', '-')} must be {text}, got {v[name]}")
         if v["frames_per_batch"] % v["num_envs"]:
             raise InputError(f"frames_per_batch ({v['frames_per_batch']}) must be a multiple of "
                              f"num_envs ({v['num_envs']})")
-        if not 0.0 < v["obs_norm_decay"] <= 1.0:
-            raise InputError(f"obs_norm_decay must be in (0, 1], got {v['obs_norm_decay']}")
-        if not (math.isfinite(v["obs_clip"]) and v["obs_clip"] >= 0.0):
-            raise InputError(f"obs_clip must be finite and >= 0 (0: no clip), got {v['obs_clip']}")
         if v["arm_joint_limits"] == "unlimited" and v["task"] != "fetchpush":
             raise InputError(f"arm_joint_limits 'unlimited' applies to task fetchpush only, got task {v['task']!r}")
-        if v["stop_at_frames"] < 0:
-            raise InputError(f"stop_at_frames must be >= 0 (0: off), got {v['stop_at_frames']}")
         if v["collector"] == "multisync" and (v["num_envs"] % v["collector_workers"]
                                               or v["num_envs"] // v["collector_workers"] < 2):
             raise InputError(f"collector 'multisync' splits num_envs ({v['num_envs']}) over collector_workers "
@@ -441,6 +420,28 @@ FLAT_FIELDS, CHOICES = _flat_fields()
 # Defaults that changed after runs were saved without the field: the value those runs used.
 # Fields saved configs may hold that are no longer settings: ``exploratory`` is the method's
 # (``Config.exploratory``), and every saved run held its method's value.
+# The valid range of every numeric field, checked where a config is made (Config.validate); a numeric field
+# without an entry fails tests/test_robustness.py.
+RANGE_RULES: dict[str, tuple[Any, str]] = {
+    "positive": (lambda x: math.isfinite(x) and x > 0, "> 0"),
+    "nonnegative": (lambda x: math.isfinite(x) and x >= 0, ">= 0"),
+    "unit": (lambda x: 0.0 <= x <= 1.0, "in [0, 1]"),
+    "fraction": (lambda x: 0.0 < x <= 1.0, "in (0, 1]"),
+    "finite": (math.isfinite, "finite"),
+}
+NUMERIC_RANGES: dict[str, str] = {
+    **dict.fromkeys(("total_frames", "num_envs", "frames_per_batch", "collector_workers", "disc_hidden", "disc_depth",
+                     "disc_lr", "disc_batch_size", "disc_epochs", "disc_num_samples", "explore_capacity",
+                     "ppo_hidden", "ppo_lr", "ppo_epochs", "ppo_minibatches", "clip_epsilon", "max_grad_norm",
+                     "bc_steps", "bc_batch_size", "bc_lr", "eval_episodes", "threads", "disc_min_steps",
+                     "reward_draws"), "positive"),
+    **dict.fromkeys(("seed", "init_noise", "obs_clip", "disc_grad_penalty", "entropy_coeff", "bc_eval_interval",
+                     "eval_interval", "checkpoint_interval", "stop_at_frames", "explore_support_margin",
+                     "bootstrap_success_until"), "nonnegative"),  # 0 turns an interval or option off
+    **dict.fromkeys(("tau_min", "gamma", "gae_lambda"), "unit"),
+    **dict.fromkeys(("demo_fraction", "obs_norm_decay"), "fraction"),
+    **dict.fromkeys(("bias", "log_std_init"), "finite"),
+}
 RETIRED_FIELDS = ("exploratory",)
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0,  # EMA, no clip
                                    "reset_at_checkpoint": True, "explore_sampling": "with_replacement",
@@ -506,7 +507,7 @@ def parse_args(base: Config, argv: list[str] | None = None, prog: str | None = N
     known, _ = first.parse_known_args(argv)
     if known.resume and not any(a in ("-h", "--help") for a in argv):
         # a stop point belongs to the invocation that set it, not to the run
-        cfg = Config.from_saved(load_checkpoint(known.resume)["config"]).replace(stop_at_frames=0)
+        cfg = Config.from_saved(load_run_checkpoint(known.resume)["config"]).replace(stop_at_frames=0)
     else:
         cfg = apply_preset(base, known.preset or preset)
     cfg = tyro.cli(Config, default=cfg, args=argv, prog=prog or Path(sys.argv[0]).name,

@@ -5,7 +5,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from edail_trl.errors import InputError
+from edail_trl.errors import InputError, run_command
 
 from .config import Config, parse_args
 from .loop import train
@@ -38,8 +38,4 @@ def main(base: Config, argv: list[str] | None = None, preset: str | None = None)
     :class:`~edail_trl.errors.InputError` (a bad value, name or file) ends the program with
     ``<prog>: error: <message>`` on stderr and exit status 2, without a traceback. Any other exception is a bug
     and keeps its traceback."""
-    try:
-        return train(parse_args(base, argv, preset=preset))
-    except InputError as err:
-        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+    return run_command(lambda: train(parse_args(base, argv, preset=preset)))

@@ -15,10 +15,13 @@ from typing import Any, Callable, Iterable
 import torch
 from tensordict import TensorDictBase
 
+from edail_trl.errors import InputError
+
 from .build import load_vecnorm_state
 from .config import Config
 from .restore import export_policy
-from .run_io import MetricsRecord, close_logger, load_checkpoint, log_metrics, make_logger, save_checkpoint
+from .run_io import (MetricsRecord, close_logger, load_checkpoint, load_run_checkpoint, log_metrics, make_logger,
+                     save_checkpoint)
 
 Report = Callable[[dict[str, float], "Path | None"], None]  # see RunControl
 Evaluate = Callable[[int], dict[str, float]]  # frames -> eval/* metrics of the current policy
@@ -50,9 +53,13 @@ class RunControl:
         (a probe's own flags)."""
         self.cfg, self.report = cfg, report
         self.dir = Path(cfg.run.output_dir) / cfg.name
-        self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "config.json").write_text(json.dumps({**cfg.flat(), **(recorded or {})}, indent=1))
-        self.resumed: dict[str, Any] | None = load_checkpoint(cfg.run.resume) if cfg.run.resume else None
+        try:  # before any env or network is built
+            self.dir.mkdir(parents=True, exist_ok=True)
+            (self.dir / "config.json").write_text(json.dumps({**cfg.flat(), **(recorded or {})}, indent=1))
+        except OSError as err:
+            raise InputError(f"cannot write the run directory {self.dir}: {err.strerror or type(err).__name__} "
+                             "(--output-dir)") from None
+        self.resumed: dict[str, Any] | None = load_run_checkpoint(cfg.run.resume) if cfg.run.resume else None
         self.frames = self.iteration = 0
         self.boundary = 0  # the last checkpoint boundary passed: frames // checkpoint_interval (0 without)
         self.last_eval: dict[str, float] = {}

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import netrc
-import pickle
 import os
 import tempfile
 from pathlib import Path
@@ -13,6 +12,8 @@ import torch
 from torchrl.record.loggers import Logger, WandbLogger, get_logger
 
 from edail_trl.errors import InputError
+from edail_trl.files import load_torch_file
+from edail_trl.policy_io import POLICY_FORMAT
 
 
 def wandb_mode() -> str:
@@ -141,13 +142,17 @@ def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load with ``weights_only=True``: a checkpoint can never execute code. A missing, corrupt or unsafe
     file raises :class:`~edail_trl.errors.InputError` with a one-line message."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"checkpoint {path} does not exist")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # say what is wrong, not torch's advice to load the file unsafely
-        unsafe = isinstance(err, pickle.UnpicklingError) and "GLOBAL" in str(err)  # a class or function to import
-        kind = ("holds objects other than tensors and plain data, which could run code; refused" if unsafe
-                else "is corrupt or not a checkpoint")
-        raise InputError(f"cannot load checkpoint {path}: the file {kind} ({type(err).__name__})") from None
+    return load_torch_file(path, "checkpoint")
+
+
+def load_run_checkpoint(path: str | Path) -> dict[str, Any]:
+    """:func:`load_checkpoint` of a file ``--resume`` can continue from: a run's ``checkpoint.pt`` or
+    ``final.pt`` (they carry the run's ``config``). Any other file is an :class:`InputError` that says what it
+    is (a policy file, an RL expert file, ...)."""
+    ckpt = load_checkpoint(path)
+    if isinstance(ckpt, dict) and "config" in ckpt:
+        return ckpt
+    fmt = ckpt.get("format") if isinstance(ckpt, dict) else None
+    kind = ("a policy file (recipes/export_policy.py, a run's policy.pt)" if fmt == POLICY_FORMAT
+            else f"a file of format {fmt!r}" if fmt else "a torch file without a run's config")
+    raise InputError(f"{path} is {kind}, not a run's checkpoint: resume from <run>/checkpoint.pt or final.pt")

@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 from cem import cem_generation
 
+from edail_trl.errors import run_command
 from edail_trl.experts.ant_gait import (ACT_DIM, GAIT_PATH, GOAL_DISTANCE, MAX_STEPS, N_PARAMS, AntSim, evaluate_gait,
                                        gait_actions, load_bases)
 
@@ -141,4 +142,4 @@ def _main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    _main()
+    run_command(_main)

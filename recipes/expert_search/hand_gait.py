@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 from cem import cem_generation
 
+from edail_trl.errors import run_command
 from edail_trl.experts.hand_gait import (ACT_DIM, GAIT_PATH, MAX_STEPS, N_BASE, N_PARAMS, TARGET_HI, TARGET_LO, THRESHOLD,
                                         block_angle, evaluate_gait, gait_actions, gait_params, load_bases, load_gait)
 
@@ -212,4 +213,4 @@ def _main(argv: Sequence[str] | None = None) -> None:
         print({**stats, "sec": round(time.time() - t0, 1)}, flush=True)
 
 if __name__ == "__main__":
-    _main()
+    run_command(_main)

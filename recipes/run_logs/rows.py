@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edail_trl.errors import InputError
+
 from .reference import from_reference_rows, is_reference_row, with_success_last_episodes
 
 RETURN_TASKS = ("hopper", "walker")  # judged by return; every other task by success rate (Sec. IV-C)
@@ -33,7 +35,9 @@ def metrics_file(path: Path) -> Path:
     for name in ("metrics.jsonl", "metrics.jsonl.gz", "ref_log.jsonl", "ref_log.jsonl.gz"):
         if (path / name).is_file():
             return path / name
-    raise FileNotFoundError(f"{path} holds neither metrics.jsonl(.gz) nor a reference run's ref_log.jsonl(.gz)")
+    if not path.exists():
+        raise InputError(f"no run directory or metrics file {path}")
+    raise InputError(f"{path} holds neither metrics.jsonl(.gz) nor a reference run's ref_log.jsonl(.gz)")
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -45,8 +49,11 @@ def read_rows(path: Path) -> list[dict]:
     """
     file = metrics_file(path)
     opener = gzip.open if file.suffix == ".gz" else open
-    with opener(file, "rt") as f:
-        lines = f.read().split("\n")
+    try:
+        with opener(file, "rt") as f:
+            lines = f.read().split("\n")
+    except (OSError, EOFError, UnicodeDecodeError) as error:  # a damaged .gz, bytes that are not text
+        raise InputError(f"{file}: cannot read a metrics log ({type(error).__name__})") from None
     rows = []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
@@ -56,7 +63,9 @@ def read_rows(path: Path) -> list[dict]:
         except json.JSONDecodeError as error:
             if number == len(lines):  # no newline after it: still being written
                 continue
-            raise ValueError(f"{file}:{number} is not a JSON row of a metrics log ({error.msg})") from None
+            raise InputError(f"{file}:{number} is not a JSON row of a metrics log ({error.msg})") from None
+    if not rows and any(line.strip() for line in lines):
+        raise InputError(f"{file}: no JSON row of a metrics log in it")
     if rows and is_reference_row(rows[0]):
         rows = from_reference_rows(rows)
     return with_success_last_episodes(rows)
@@ -66,7 +75,7 @@ def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
     """(frames, values) of ``metric`` in a run's metrics file; rows without it are skipped."""
     rows = [r for r in read_rows(run_dir) if metric in r]
     if not rows:
-        raise ValueError(f"{metrics_file(run_dir)} has no {metric!r} entries")
+        raise InputError(f"{metrics_file(run_dir)} has no {metric!r} entries")
     return np.array([r["frames"] for r in rows], float), np.array([r[metric] for r in rows], float)
 
 
@@ -90,7 +99,7 @@ def window_means(rows: list[dict], metric: str, window: float) -> dict[int, floa
     {0: 2.0, 1: 4.0}
     """
     if window <= 0:
-        raise ValueError(f"window must be positive, got {window}")
+        raise InputError(f"window must be positive, got {window}")
     sums: dict[int, list[float]] = {}
     for row in rows:
         value = row.get(metric)

@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDict
 
 from edail_trl.errors import InputError
+from edail_trl.files import load_npz_file
 from edail_trl.minari_io import MINARI_PREFIX, read_minari_dataset
 
 DEMO_DIR = Path(__file__).parent / "assets" / "demos"
@@ -87,13 +88,7 @@ def read_demos(path_or_task: str | Path) -> dict[str, np.ndarray]:
     path = demo_path(path_or_task)
     if not path.exists():
         raise InputError(f"no demonstration file {path} (task names map to {DEMO_DIR}/<task>.npz)")
-    try:  # allow_pickle=False: a file holding pickled objects is refused, never executed
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except Exception as err:  # corrupt, truncated, not an npz, or pickled objects: one line naming the file
-        kind = ("it holds pickled objects, which are refused" if "Object arrays" in str(err)
-                else "not a readable .npz file of arrays")
-        raise InputError(f"{path}: cannot read demonstrations: {kind} ({type(err).__name__})") from None
+    data = load_npz_file(path, "demonstrations")
     missing = [k for k in ARRAY_KEYS if k not in data]
     if missing:
         raise InputError(f"{path}: missing key(s) {missing}; found {sorted(data)}")
@@ -116,6 +111,11 @@ def load_demos(path_or_task: str | Path, *, env=None) -> TensorDict:
         data = read_minari_dataset(source[len(MINARI_PREFIX):])
     else:
         data = read_demos(path_or_task)
+    for key in ARRAY_KEYS:  # numbers only: strings, objects or complex values cannot become tensors
+        kind = np.asarray(data[key]).dtype
+        if not (np.issubdtype(kind, np.integer) or np.issubdtype(kind, np.floating) or kind == np.bool_):
+            raise InputError(f"{source}: key {key!r} has dtype {kind}; demonstrations must be float, integer or "
+                             "bool arrays")
     n = len(data["observation"])
     td = TensorDict(
         {

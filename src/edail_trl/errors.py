@@ -14,8 +14,37 @@ those keeps working.
 """
 from __future__ import annotations
 
-__all__ = ["InputError"]
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+__all__ = ["InputError", "run_command"]
+
+T = TypeVar("T")
 
 
 class InputError(ValueError):
     """An input the library cannot use; the message names it and what would be valid."""
+
+
+def run_command(main: Callable[[], T], prog: str | None = None) -> T:
+    """``main()`` for a command-line entry point: an :class:`InputError` ends the program with
+    ``<prog>: error: <message>`` on stderr and exit status 2 (argparse's convention), without a traceback;
+    any other exception is a bug and keeps its traceback. ``prog`` defaults to the script's file name.
+
+        >>> def main():
+        ...     raise InputError("no run directory runs/x")
+        >>> import contextlib, io
+        >>> with contextlib.redirect_stderr(io.StringIO()) as err:
+        ...     try:
+        ...         run_command(main, prog="window_means.py")
+        ...     except SystemExit as stop:
+        ...         print(stop.code, err.getvalue().strip())
+        2 window_means.py: error: no run directory runs/x
+    """
+    try:
+        return main()
+    except InputError as err:
+        print(f"{prog or Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None

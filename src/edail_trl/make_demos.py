@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from edail_trl.data import DEMO_DIR, demo_source, read_demos, save_demos
 from edail_trl.envs import make_gym_env, task_spec
-from edail_trl.errors import InputError
+from edail_trl.errors import InputError, run_command
 from edail_trl.minari_io import MINARI_PREFIX, write_minari_dataset
 from edail_trl.experts import SCRIPTED, make_expert, run_episode
 
@@ -197,4 +197,4 @@ def main(argv: Sequence[str] | None = None) -> Path | str:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, prog="python -m edail_trl.make_demos")

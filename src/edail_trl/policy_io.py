@@ -30,6 +30,8 @@ import torch
 from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
 from torch import nn
 
+from edail_trl.errors import InputError
+from edail_trl.files import load_torch_file
 from edail_trl.normalization import FrozenObservationNorm
 from edail_trl.policies import make_actor_critic
 
@@ -75,9 +77,9 @@ def load_policy(path: str | Path, deterministic: bool = False) -> TensorDictSequ
     Raises:
         ValueError: the file is not a policy file of this format.
     """
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_torch_file(path, "policy file")
     if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
-        raise ValueError(f"{path}: not an edail_trl policy file (format {POLICY_FORMAT!r}); a training "
+        raise InputError(f"{path}: not an edail_trl policy file (format {POLICY_FORMAT!r}); a training "
                          "checkpoint is exported with recipes/export_policy.py")
     interaction = InteractionType.DETERMINISTIC if deterministic else InteractionType.RANDOM
     actor, _ = make_actor_critic(state["obs_dim"], state["act_dim"], hidden=state["hidden"],

@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from edail_trl.experts.gaits import perturbed_gaits, sinusoid_actions
+from edail_trl.files import load_npz_file
 from edail_trl.experts.scripted import ScriptedExpert
 
 __all__ = [
@@ -210,9 +211,9 @@ def gait_library(bases: np.ndarray, headings: np.ndarray) -> tuple[np.ndarray, n
 
 def load_bases(path: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(base gaits ``[n, 25]``, their headings ``[n]`` in rad) from ``path`` (default: the shipped asset)."""
-    with np.load(GAIT_PATH if path is None else Path(path), allow_pickle=False) as f:
-        bases = np.atleast_2d(np.asarray(f["bases"] if "bases" in f.files else f["theta"], dtype=np.float64))
-        headings = np.atleast_1d(np.asarray(f["headings"] if "headings" in f.files else f["heading"], float))
+    f = load_npz_file(GAIT_PATH if path is None else path, "gait file")
+    bases = np.atleast_2d(np.asarray(f["bases"] if "bases" in f else f["theta"], dtype=np.float64))
+    headings = np.atleast_1d(np.asarray(f["headings"] if "headings" in f else f["heading"], float))
     if bases.shape[1:] != (N_PARAMS,) or len(headings) != len(bases):
         raise ValueError(f"{path}: bases {bases.shape} / headings {headings.shape} do not match")
     return bases, headings

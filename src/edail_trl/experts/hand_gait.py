@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from edail_trl.experts.gaits import perturbed_gaits, sinusoid_actions
+from edail_trl.files import load_npz_file
 from edail_trl.experts.scripted import ScriptedExpert
 
 __all__ = [
@@ -91,8 +92,7 @@ def block_angle(obs: np.ndarray) -> float:
 
 def load_gait(path: str | Path | None = None) -> np.ndarray:
     """The gait parameters ``theta`` (61 or 122 floats) from ``path`` (default: the shipped ``hand_gait.npz``)."""
-    with np.load(GAIT_PATH if path is None else Path(path), allow_pickle=False) as f:
-        theta = np.asarray(f["theta"], dtype=np.float64)
+    theta = np.asarray(load_npz_file(GAIT_PATH if path is None else path, "gait file")["theta"], dtype=np.float64)
     if theta.shape not in ((N_BASE,), (N_PARAMS,)):
         raise ValueError(f"{path}: 'theta' has shape {theta.shape}, expected ({N_BASE},) or ({N_PARAMS},)")
     return theta
@@ -100,8 +100,8 @@ def load_gait(path: str | Path | None = None) -> np.ndarray:
 
 def load_bases(path: str | Path | None = None) -> np.ndarray:
     """The planner's base gaits ``[n, 61]`` (key ``bases``; default: the shipped ``hand_gait.npz``)."""
-    with np.load(GAIT_PATH if path is None else Path(path), allow_pickle=False) as f:
-        bases = np.asarray(f["bases"] if "bases" in f.files else f["theta"][None], dtype=np.float64)
+    f = load_npz_file(GAIT_PATH if path is None else path, "gait file")
+    bases = np.asarray(f["bases"] if "bases" in f else f["theta"][None], dtype=np.float64)
     return np.stack([gait_params(b) for b in bases])
 
 

@@ -41,6 +41,8 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
+from edail_trl.errors import InputError, run_command
+from edail_trl.files import load_torch_file
 from edail_trl.policies import GaussianPolicyNet
 
 __all__ = [
@@ -142,10 +144,10 @@ def load_expert_state(task_or_path: str | os.PathLike) -> dict[str, Any]:
     """Load an expert file with ``torch.load(weights_only=True)`` (refuses pickled code)."""
     path = expert_path(task_or_path)
     if not path.exists():
-        raise FileNotFoundError(f"no RL expert at {path} (train one with recipes/train_expert.py)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+        raise InputError(f"no RL expert at {path} (train one with recipes/train_expert.py)")
+    state = load_torch_file(path, "expert file")
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an {FORMAT} file")
+        raise InputError(f"{path} is not an {FORMAT} file")
     return state
 
 
@@ -321,4 +323,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, prog="python -m edail_trl.experts.rl")
