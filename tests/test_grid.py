@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,6 +27,7 @@ import window_means
 from edail_common.config import Config
 from edail_common.methods import METHODS, build_discriminator, method_spec
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
+from edail_trl.errors import InputError
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.transforms import AsymmetricReward
@@ -49,6 +51,7 @@ def test_method_table_forces_the_ablation_values():
         "gail": (False, 0.0, "all", MLPLogitDiscriminator),
         "edail-explore-only": (True, 0.0, "below_tau", DiffusionDiscriminator),
         "edail-asym-only": (False, 0.4, "all", DiffusionDiscriminator),
+        "smiling": (False, 0.0, "all", TensorDictModule),  # around edail_trl.score_matching.ScoreMatchingScorer
     }
     assert set(METHODS) == {*expect, "bc"}
     for name, (explo, bias, neg, cls) in expect.items():
@@ -65,7 +68,8 @@ def test_method_table_forces_the_ablation_values():
         method_spec("sac")
 
 
-@pytest.mark.parametrize("name", [m for m in METHODS if METHODS[m].trainer == "adversarial"])
+@pytest.mark.parametrize("name", [m for m in METHODS if METHODS[m].trainer == "adversarial"
+                                  and METHODS[m].discriminator != "smiling"])  # no classifier: test_score_matching
 def test_each_adversarial_method_composes_one_update_and_reward(name):
     """One discriminator step and one reward computation from the library pieces the spec names."""
     torch.manual_seed(0)
@@ -440,7 +444,7 @@ def test_run_logs_examples_run(module: str) -> None:
 
 
 def test_window_means_errors_name_the_problem(tmp_path):
-    with pytest.raises(FileNotFoundError,
+    with pytest.raises(InputError,
                        match=r"holds neither metrics.jsonl\(.gz\) nor a reference run's ref_log.jsonl\(.gz\)"):
         run_logs.read_rows(tmp_path)
     with pytest.raises(ValueError, match="window must be positive, got 0"):

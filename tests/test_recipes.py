@@ -352,7 +352,7 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
 
 
 @pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
-                                    "edail-asym-only"])
+                                    "edail-asym-only", "smiling"])
 def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:
     cfg = apply_preset(Config.from_flat(task="maze2d", method=method), "smoke").replace(
         output_dir=str(tmp_path), logger="none", progress=False)
@@ -361,7 +361,7 @@ def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> Non
     run = tmp_path / cfg.name
     assert (run / "final.pt").is_file()
     saved = json.loads((run / "config.json").read_text())
-    if method in ("drail", "edail-explore-only", "gail", "diffail"):
+    if method in ("drail", "edail-explore-only", "gail", "diffail", "smiling"):
         assert saved["bias"] == 0.0
     assert Config.from_saved(saved).exploratory == (method in ("edail", "edail-explore-only"))  # the method's
 

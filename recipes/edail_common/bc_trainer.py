@@ -52,8 +52,8 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
             if last or (cfg.bc.eval_interval and step % cfg.bc.eval_interval == 0):
                 eval_env.set_seed(cfg.seed + EVAL_SEED_OFFSET + step)
                 with torch.random.fork_rng():
-                    result = {f"eval/{k}": v for k, v in
-                              evaluate(acting_policy(actor), eval_env, deterministic=cfg.run.eval_deterministic).items()}
+                    scores = evaluate(acting_policy(actor), eval_env, deterministic=cfg.run.eval_deterministic)
+                    result = {f"eval/{k}": v for k, v in scores.items()}
                 row = {f"bc/{k}": v.item() for k, v in out.items()} | {"bc/step": float(step)} | result
                 log_metrics(logger, record, row, frames=0, step=step)
         save_checkpoint(run_dir / "final.pt", {"actor": actor.state_dict(), "obs_norm": norm.state_dict(),

@@ -15,17 +15,19 @@ from edail_trl import denormalize_observation
 from edail_trl.data import load_demos, subset_demos
 from edail_trl.discriminators import DrawAveragedLogit
 from edail_trl.envs import admissible_rule, make_env, task_spec
+from edail_trl.errors import InputError
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.normalization import StableVecNorm
 from edail_trl.objectives import DiscriminatorLoss
 from edail_trl.policies import make_actor_critic
 from edail_trl.ppo import PPOUpdater
+from edail_trl.score_matching import ScoreMatchingTrainer
 from edail_trl.trainer import DiscriminatorTrainer
 from edail_trl.transforms import AsymmetricReward
 
 from .config import Config
 from .devices import collector_devices, learner_device
-from .methods import METHODS, build_discriminator
+from .methods import METHODS, SMILING_BATCH, SMILING_LR, SMILING_STEPS_PER_FRAME, build_discriminator
 
 OBS, ACT = "observation", "action"
 EVAL_SEED_OFFSET = 10_000  # evaluation env i of a run seeded seed + EVAL_SEED_OFFSET + i: never a training seed
@@ -48,6 +50,7 @@ class Components:
     bootstrap_success: bool | str = False  # PPOUpdater.bootstrap_success of --bootstrap-success ...
     bootstrap_success_until: int = 0  # ... until this many frames (0: for the whole run)
     device: torch.device = torch.device("cpu")  # the learner's: every module, buffer and optimiser state above
+    raw_observations: bool = False  # the discriminator reads raw observations (MethodSpec.raw_observations)
 
     @property
     def split(self) -> ExploratorySplit:
@@ -62,6 +65,23 @@ class Components:
         if self.admissible is not None:
             batch.set(ADMISSIBLE, self.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
         self.split(batch)
+
+    def disc_inputs(self, raw_expert: TensorDictBase, expert: TensorDictBase, agent: TensorDictBase,
+                    vecnorm: VecNormV2) -> tuple[TensorDictBase, TensorDictBase]:
+        """Steps 2-3's (expert, agent) inputs of the discriminator update: the ``expert`` pairs and the ``agent``
+        pairs both normalised with the live statistics, as they are; or, for a method that reads raw
+        observations, the ``raw_expert`` pairs and the agent's observations un-normalised."""
+        if self.raw_observations:
+            return raw_expert, denormalize_observation(agent, vecnorm)
+        return expert, agent
+
+    def score(self, batch: TensorDictBase, vecnorm: VecNormV2) -> None:
+        """Step 4's one pass of the discriminator: ``disc_logit`` of every pair of ``batch``."""
+        if not self.raw_observations:
+            self.disc(batch)
+            return
+        raw = denormalize_observation(batch.select(OBS, ACT), vecnorm)
+        batch.set("disc_logit", self.disc(raw)["disc_logit"])
 
     def ppo_update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         """Step 5: PPO on ``batch``, the update that brings the run to ``frames``; successes are bootstrapped as
@@ -101,6 +121,10 @@ def build_trainer(cfg: Config, disc: torch.nn.Module, split: ExploratorySplit,
     """The discriminator update of ``cfg``: ``disc``'s loss (negatives, gradient penalty), its Adam optimiser
     and the schedule, gate and sampling of the exploratory positives from ``split``. ``exploratory`` (default:
     the method's) says whether the split's pairs join the positives (a probe compares both)."""
+    if METHODS[cfg.method].discriminator == "smiling":  # two score models, SMILING's own update
+        steps = max(1, round(SMILING_STEPS_PER_FRAME * cfg.env.frames_per_batch))
+        return ScoreMatchingTrainer(disc, split, lr=SMILING_LR, batch_size=SMILING_BATCH,
+                                    expert_steps=cfg.disc.score_expert_steps, learner_steps=steps)
     loss = DiscriminatorLoss(disc, negatives=cfg.edail.negatives, gradient_penalty_coeff=cfg.disc.grad_penalty)
     return DiscriminatorTrainer(loss, torch.optim.Adam(disc.parameters(), lr=cfg.disc.lr), split,
                                 batch_size=cfg.disc.batch_size, epochs=cfg.disc.epochs,
@@ -145,9 +169,12 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
                               return_start=cfg.edail.reward_norm_start).to(device)
     ppo = build_ppo(cfg, actor, critic)
     draws = cfg.research.reward_draws
+    if method.raw_observations and draws > 1:
+        raise InputError(f"--reward-draws averages a classifier's draws; --method {cfg.method} takes none")
     scorer = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else disc
     return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible,
-                      cfg.research.bootstrap_success, cfg.research.bootstrap_success_until, device)
+                      cfg.research.bootstrap_success, cfg.research.bootstrap_success_until, device,
+                      method.raw_observations)
 
 
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,

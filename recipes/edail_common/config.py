@@ -132,6 +132,10 @@ class DiscConfig:
     num_samples: Annotated[Int, opt("disc_num_samples", "(t, eps) draws averaged per diffusion loss (reference: "
                                     "1)")] = 1
     grad_penalty: Annotated[float, opt("disc_grad_penalty", "gradient-penalty coefficient (reference: 0)")] = 0.0
+    score_expert_steps: Annotated[Int, opt("score_expert_steps", "--method smiling: steps that train the expert "
+                                           "score model before it is frozen (its authors': 20,000)")] = 20_000
+    score_grid: Annotated[Int, opt("score_grid", "--method smiling: timesteps of the reward's grid, dividing "
+                                   "T = 5000 (its authors': 500)")] = 500
 
 
 @dataclass
@@ -434,7 +438,7 @@ NUMERIC_RANGES: dict[str, str] = {
                      "disc_lr", "disc_batch_size", "disc_epochs", "disc_num_samples", "explore_capacity",
                      "ppo_hidden", "ppo_lr", "ppo_epochs", "ppo_minibatches", "clip_epsilon", "max_grad_norm",
                      "bc_steps", "bc_batch_size", "bc_lr", "eval_episodes", "threads", "disc_min_steps",
-                     "reward_draws"), "positive"),
+                     "reward_draws", "score_expert_steps", "score_grid"), "positive"),
     **dict.fromkeys(("seed", "init_noise", "obs_clip", "disc_grad_penalty", "entropy_coeff", "bc_eval_interval",
                      "eval_interval", "checkpoint_interval", "stop_at_frames", "explore_support_margin",
                      "bootstrap_success_until"), "nonnegative"),  # 0 turns an interval or option off
@@ -453,7 +457,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "smoke": dict(total_frames=1024, frames_per_batch=512, num_envs=2, disc_hidden=64, ppo_hidden=32,
                   ppo_epochs=2, ppo_minibatches=4, eval_interval=512, eval_episodes=2,
                   checkpoint_interval=512, disc_batch_size=32, explore_capacity=256, bc_steps=50,
-                  bc_eval_interval=25),
+                  bc_eval_interval=25, score_expert_steps=20, score_grid=10),
     # The reference's training loop (lipengcheng-nudt/EDAIL; docs/concepts.md, "Deviations"), pinned: these
     # are the defaults today, and the preset keeps them one flag away should a default change. Task-specific
     # values (Table I, the time-limit handling) stay the recipe's.

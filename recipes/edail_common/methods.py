@@ -17,10 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from tensordict.nn import TensorDictModule
 from torch import nn
 
 from edail_trl.discriminators import DiffAILDiscriminator, DiffusionDiscriminator, MLPLogitDiscriminator
 from edail_trl.errors import InputError
+from edail_trl.score_matching import ScoreMatchingScorer
 
 __all__ = ["MethodSpec", "METHODS", "build_discriminator", "check_method_overrides", "method_spec",
            "GAIL_HIDDEN", "GAIL_DEPTH", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
@@ -30,6 +32,10 @@ __all__ = ["MethodSpec", "METHODS", "build_discriminator", "check_method_overrid
 GAIL_HIDDEN, GAIL_DEPTH = 64, 5
 # DiffAIL: its own denoiser (ML-Group-SDU/DiffAIL model.py: 3 Mish layers, 256 wide for Hopper), T = 10 linear.
 DIFFAIL_HIDDEN, DIFFAIL_DEPTH, DIFFAIL_TIMESTEPS = 256, 3, 10
+# SMILING: its authors' settings (ziqian2000/SMILING config/alg/smiling.yaml, config/train.yaml; docs/methods.md)
+SMILING_HIDDEN, SMILING_DEPTH, SMILING_TIMESTEPS = 256, 1, 5000  # the grid and expert steps: --score-*
+SMILING_LR, SMILING_BATCH, SMILING_CAPACITY = 5e-3, 1024, 200_000
+SMILING_STEPS_PER_FRAME = 98 / 1001  # learner-model gradient steps per environment step (1 epoch of 100k / 1,001)
 
 
 @dataclass(frozen=True)
@@ -38,7 +44,8 @@ class MethodSpec:
 
     Attributes:
         discriminator: ``"diffusion"`` (DRAIL/EDAIL conditional denoiser, Eq. 6), ``"diffail"`` (unconditional
-            denoiser, ``D = exp(-L)``), ``"mlp"`` (GAIL) or None (no discriminator: BC).
+            denoiser, ``D = exp(-L)``), ``"mlp"`` (GAIL), ``"smiling"`` (two score models, no classifier; its
+            score is SMILING's reward) or None (no discriminator: BC).
         exploratory: exploratory positives ``D >= tau`` (Eq. 3-5).
         reward_map: ``"asymmetric"`` (``logit + b``, Eq. 8) or ``"gail"`` (``-log(1 - D)``), the
             ``AsymmetricReward(reward_map=...)`` option; None for BC.
@@ -49,15 +56,18 @@ class MethodSpec:
         trainer: ``"adversarial"`` (discriminator + PPO on the env) or ``"bc"`` (supervised on the
             demonstrations; the env only evaluates).
         paper: one line relating the method to the paper.
+        raw_observations: the discriminator reads raw observations (the loop inverts its normaliser) instead of
+            normalised ones: SMILING's frozen expert model needs inputs that do not drift with the statistics.
     """
 
-    discriminator: Literal["diffusion", "diffail", "mlp"] | None
+    discriminator: Literal["diffusion", "diffail", "mlp", "smiling"] | None
     exploratory: bool
     reward_map: Literal["asymmetric", "gail"] | None
     bias: float | None
     negatives: Literal["below_tau", "all"] | None
     trainer: Literal["adversarial", "bc"]
     paper: str
+    raw_observations: bool = False
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -71,6 +81,9 @@ METHODS: dict[str, MethodSpec] = {
                        "GAIL baseline [6]: MLP discriminator, r = -log(1 - D) (Sec. III-A)."),
     "bc": MethodSpec(None, False, None, None, None, "bc",
                      "BC baseline [4]: supervised on the demonstrations; a horizontal line in Fig. 3/4."),
+    "smiling": MethodSpec("smiling", False, "standardized", 0.0, "all", "adversarial",
+                          "SMILING baseline: learner minus expert score-model denoising error, z-scored x 0.1.",
+                          raw_observations=True),
     "edail-explore-only": MethodSpec("diffusion", True, "asymmetric", 0.0, None, "adversarial",
                                      "Ablation 'Exploratory Policy' (Fig. 7): exploratory positives, b = 0."),
     "edail-asym-only": MethodSpec("diffusion", False, "asymmetric", None, "all", "adversarial",
@@ -115,6 +128,8 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
       (Table I widths);
     * ``"diffail"``: ``DiffAILDiscriminator`` with DiffAIL's own width and depth and ``T = 10``
       (:data:`DIFFAIL_HIDDEN`, :data:`DIFFAIL_DEPTH`), ``num_samples`` and ``antithetic`` from the config;
+    * ``"smiling"``: a ``TensorDictModule`` around ``ScoreMatchingScorer`` on the observation, of its authors'
+      sizes (:data:`SMILING_HIDDEN`, ...) and ``cfg.disc.score_grid`` timesteps;
     * ``"mlp"``: ``MLPLogitDiscriminator`` (tanh) of the DRAIL code's GAIL size (:data:`GAIL_HIDDEN`,
       :data:`GAIL_DEPTH`).
     """
@@ -131,4 +146,9 @@ def build_discriminator(spec: MethodSpec, cfg: Any, obs_dim: int, act_dim: int) 
                                     antithetic=cfg.research.disc_antithetic)
     if kind == "mlp":
         return MLPLogitDiscriminator(obs_dim, act_dim, hidden=GAIL_HIDDEN, depth=GAIL_DEPTH)
+    if kind == "smiling":  # on states, as the authors' default (use_action=false)
+        return TensorDictModule(ScoreMatchingScorer(obs_dim, hidden=SMILING_HIDDEN, depth=SMILING_DEPTH,
+                                                    num_timesteps=SMILING_TIMESTEPS, grid=cfg.disc.score_grid,
+                                                    capacity=SMILING_CAPACITY),
+                                in_keys=["observation"], out_keys=["disc_logit"])
     raise ValueError(f"unknown discriminator kind {kind!r}")

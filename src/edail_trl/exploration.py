@@ -19,7 +19,7 @@ from torchrl.envs import Transform
 
 from edail_trl.discriminators import ensure_logit
 
-__all__ = ["ExploratorySplit", "exploratory_mask", "exploratory_threshold"]
+__all__ = ["ExploratorySplit", "exploratory_mask", "exploratory_threshold", "load_buffer_state"]
 
 
 def exploratory_mask(logits: torch.Tensor, tau: float | torch.Tensor) -> torch.Tensor:
@@ -47,6 +47,20 @@ def exploratory_threshold(mean_expert_d: float | torch.Tensor, tau_min: float = 
     if not 0.0 <= tau_min <= 1.0:
         raise ValueError(f"tau_min must be in [0, 1], got {tau_min}.")
     return min(max(float(mean_expert_d), tau_min), 1.0)
+
+
+def load_buffer_state(buffer: TensorDictReplayBuffer, state: dict) -> None:
+    """``buffer.load_state_dict(state)``, then the storage's device settled: a lazily placed storage
+    (``device="auto"``) restored with contents keeps the placeholder, so it is pinned to the contents' device
+    (sampling would fail otherwise); a storage with a device gets the contents moved there (a checkpoint read
+    with ``map_location`` onto another device)."""
+    buffer.load_state_dict(state)
+    storage = buffer.storage
+    if getattr(storage, "initialized", False):
+        if getattr(storage, "device", None) == "auto":
+            storage.device = storage._storage.device
+        elif storage._storage.device != torch.device(storage.device):
+            storage._storage = storage._storage.to(storage.device)
 
 
 class ExploratorySplit(Transform):
@@ -269,17 +283,8 @@ class ExploratorySplit(Transform):
         return state
 
     def set_extra_state(self, state: dict) -> None:
-        self._buffer.load_state_dict(state["buffer"])
+        load_buffer_state(self._buffer, state["buffer"])
         self._support = state.get("support")
-        storage = self._buffer.storage
-        if getattr(storage, "initialized", False):
-            if getattr(storage, "device", None) == "auto":
-                # a lazily-placed storage restored with contents keeps the placeholder "auto": pin it to the
-                # contents' device, or sampling from the restored buffer fails
-                storage.device = storage._storage.device
-            elif storage._storage.device != torch.device(storage.device):
-                # a checkpoint read onto another device (``map_location``): the contents go where the buffer is
-                storage._storage = storage._storage.to(storage.device)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(tau={self.tau:.4f}, tau_min={self.tau_min}, size={len(self)}/"

@@ -118,6 +118,8 @@ class UnconditionalDenoiser(nn.Module):
         hidden: hidden width. Default 256 (DiffAIL Hopper; Walker used 128).
         depth: number of hidden layers. Default 3 (DiffAIL).
         time_dim: size of the time embedding. Default 16.
+        activation: the hidden layers' (and the time MLP's) activation. Default ``nn.Mish`` (DiffAIL); SMILING's
+            score models use ``nn.LeakyReLU``.
 
     Examples:
         >>> net = UnconditionalDenoiser(5, hidden=32)
@@ -125,16 +127,18 @@ class UnconditionalDenoiser(nn.Module):
         torch.Size([4, 5])
     """
 
-    def __init__(self, data_dim: int, *, hidden: int = 256, depth: int = 3, time_dim: int = 16) -> None:
+    def __init__(self, data_dim: int, *, hidden: int = 256, depth: int = 3, time_dim: int = 16,
+                 activation: type[nn.Module] = nn.Mish) -> None:
         super().__init__()
         if depth < 1:
             raise ValueError(f"depth must be >= 1, got {depth}.")
         self.time_dim = time_dim
-        self.time_mlp = nn.Sequential(nn.Linear(time_dim, 2 * time_dim), nn.Mish(), nn.Linear(2 * time_dim, time_dim))
+        self.time_mlp = nn.Sequential(nn.Linear(time_dim, 2 * time_dim), activation(),
+                                      nn.Linear(2 * time_dim, time_dim))
         layers: list[nn.Module] = []
         width = data_dim + time_dim
         for _ in range(depth):
-            layers += [nn.Linear(width, hidden), nn.Mish()]
+            layers += [nn.Linear(width, hidden), activation()]
             width = hidden
         self.body = nn.Sequential(*layers)
         self.output_layer = nn.Linear(hidden, data_dim)

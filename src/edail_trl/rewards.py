@@ -18,7 +18,8 @@ import torch.nn.functional as F
 from torch import nn
 from torchrl.envs.transforms import RunningMeanStd
 
-__all__ = ["DiscountedReturnNormalizer", "asymmetric_reward", "airl_reward", "gail_reward", "log_d_reward"]
+__all__ = ["DiscountedReturnNormalizer", "asymmetric_reward", "airl_reward", "gail_reward", "log_d_reward",
+           "standardized_reward"]
 
 
 def asymmetric_reward(logit: torch.Tensor, bias: float | torch.Tensor = 0.0) -> torch.Tensor:
@@ -61,6 +62,17 @@ def log_d_reward(logit: torch.Tensor) -> torch.Tensor:
         tensor([-0.6931])
     """
     return -F.softplus(-logit)
+
+
+def standardized_reward(score: torch.Tensor, target_std: float = 0.1) -> torch.Tensor:
+    """SMILING's per-batch reward normalisation: ``(score - mean) / (std + 1e-6) * target_std`` over the whole
+    batch (``algorithm/diffusion.py`` L350–351 of the authors' code; ``target_std`` 0.1 there).
+
+    Examples:
+        >>> standardized_reward(torch.tensor([1.0, 3.0]))  # mean 2, std sqrt(2)
+        tensor([-0.0707,  0.0707])
+    """
+    return (score - score.mean()) / (score.std() + 1e-6) * target_std
 
 
 RETURN_STARTS = ("zero", "first_reward")  # DiscountedReturnNormalizer(start=...)

@@ -28,7 +28,8 @@ from torchrl.data import Unbounded
 from torchrl.envs import Transform
 
 from edail_trl.discriminators import ensure_logit
-from edail_trl.rewards import DiscountedReturnNormalizer, airl_reward, asymmetric_reward, gail_reward, log_d_reward
+from edail_trl.rewards import (DiscountedReturnNormalizer, airl_reward, asymmetric_reward, gail_reward, log_d_reward,
+                               standardized_reward)
 
 __all__ = ["AsymmetricReward", "REWARD_MAPS"]
 
@@ -38,6 +39,7 @@ REWARD_MAPS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     "airl": airl_reward,      # log D - log(1 - D) = logit (Eq. 2; "asymmetric" with b = 0)
     "gail": gail_reward,      # -log(1 - D) = softplus(logit) (GAIL, DiffAIL)
     "log_d": log_d_reward,    # log D = -softplus(-logit)
+    "standardized": standardized_reward,  # SMILING: its score z-scored over the batch, x 0.1
 }
 
 
@@ -74,7 +76,8 @@ class AsymmetricReward(Transform):
         bias: the shift ``b`` (Table I: 0.4 or 3). Default 0 (the AIRL / DRAIL reward, Eq. 2).
 
     Keyword Args:
-        reward_map: ``"asymmetric"``, ``"gail"``, ``"airl"``, ``"log_d"`` or a callable. Default ``"asymmetric"``.
+        reward_map: ``"asymmetric"``, ``"gail"``, ``"airl"``, ``"log_d"``, ``"standardized"`` (SMILING: over the
+            whole batch, so for collector batches, not step by step) or a callable. Default ``"asymmetric"``.
         discriminator: used when the input has no ``logit_key`` entry. Default None.
         logit_key: Default ``"disc_logit"``.
         reward_key: where the IL reward goes, under ``"next"``. Default ``("next", "reward")``.
