@@ -15,6 +15,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torch import nn
 
+from edail_trl.errors import InputError
 from edail_trl.experts.rl import (  # noqa: I001
     build_policy,
     expert_state,
@@ -387,7 +388,8 @@ def test_load_refuses_pickled_code(tmp_path):
     st["metadata"]["evil"] = nn.Linear(2, 2)  # an arbitrary object -> needs unpickling code
     bad = tmp_path / "bad.pt"
     torch.save(st, bad)
-    with pytest.raises(pickle.UnpicklingError):
+    with pytest.raises(InputError, match=r"cannot load expert file .*bad\.pt: the file holds objects other than "
+                                         r"tensors and plain data, which could run code; refused"):
         load_rl_expert(bad)
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
     with pytest.raises(ValueError):
