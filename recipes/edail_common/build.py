@@ -75,13 +75,14 @@ class Components:
             return raw_expert, denormalize_observation(agent, vecnorm)
         return expert, agent
 
-    def score(self, batch: TensorDictBase, vecnorm: VecNormV2) -> None:
-        """Step 4's one pass of the discriminator: ``disc_logit`` of every pair of ``batch``."""
+    def score(self, batch: TensorDictBase, agent: TensorDictBase) -> None:
+        """Step 4's one pass of the discriminator: ``disc_logit`` of every pair of ``batch``. ``agent``: the
+        batch's pairs as :meth:`disc_inputs` gave them to the update (flat), which a method that reads raw
+        observations scores instead of the batch itself."""
         if not self.raw_observations:
             self.disc(batch)
             return
-        raw = denormalize_observation(batch.select(OBS, ACT), vecnorm)
-        batch.set("disc_logit", self.disc(raw)["disc_logit"])
+        batch.set("disc_logit", self.disc(agent)["disc_logit"].reshape(*batch.shape, 1))
 
     def ppo_update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         """Step 5: PPO on ``batch``, the update that brings the run to ``frames``; successes are bootstrapped as

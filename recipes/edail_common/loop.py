@@ -77,13 +77,13 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     # 2-3. discriminator update, tau; expert pairs normalised with the live statistics, as the agent's are
     raw_expert = expert.select(OBS, ACT)
     expert = normalize_observation(raw_expert, vecnorm, clip=cfg.env.obs_clip or None)
-    agent = batch.reshape(-1).select(OBS, ACT)
-    update = comps.trainer.update(*comps.disc_inputs(raw_expert, expert, agent, vecnorm))
+    expert_in, agent_in = comps.disc_inputs(raw_expert, expert, batch.reshape(-1).select(OBS, ACT), vecnorm)
+    update = comps.trainer.update(expert_in, agent_in)
     metrics = {f"disc/{k}": v for k, v in update.items()}
     t2 = time.perf_counter()
     # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
     with torch.no_grad():
-        comps.score(batch, vecnorm)
+        comps.score(batch, agent_in)
         if cfg.exploratory:
             comps.split_batch(batch, expert, vecnorm)
             metrics.update(exploratory_extent(batch, expert))

@@ -47,8 +47,9 @@ class MethodSpec:
             denoiser, ``D = exp(-L)``), ``"mlp"`` (GAIL), ``"smiling"`` (two score models, no classifier; its
             score is SMILING's reward) or None (no discriminator: BC).
         exploratory: exploratory positives ``D >= tau`` (Eq. 3-5).
-        reward_map: ``"asymmetric"`` (``logit + b``, Eq. 8) or ``"gail"`` (``-log(1 - D)``), the
-            ``AsymmetricReward(reward_map=...)`` option; None for BC.
+        reward_map: ``"asymmetric"`` (``logit + b``, Eq. 8), ``"gail"`` (``-log(1 - D)``) or ``"standardized"``
+            (SMILING: its score z-scored over the batch), the ``AsymmetricReward(reward_map=...)`` option; None
+            for BC.
         bias: forced ``b``; None keeps the config's (``--bias``, e.g. for sweeps).
         negatives: forced ``DiscriminatorLoss(negatives=...)``; None keeps the config's. Without the
             exploratory split there is no ``pi_n``, so every agent pair is a negative (``"all"``), as in the
@@ -62,7 +63,7 @@ class MethodSpec:
 
     discriminator: Literal["diffusion", "diffail", "mlp", "smiling"] | None
     exploratory: bool
-    reward_map: Literal["asymmetric", "gail"] | None
+    reward_map: Literal["asymmetric", "gail", "standardized"] | None
     bias: float | None
     negatives: Literal["below_tau", "all"] | None
     trainer: Literal["adversarial", "bc"]
