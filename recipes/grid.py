@@ -108,8 +108,10 @@ def experiment_dir(output_dir: Path, trials: list[Trial], name: str | None = Non
 
 
 def tune_record_readable(experiment: Path) -> bool:
-    """Whether the newest ``experiment_state-*.json`` of a Tune record parses. Tune rewrites it in place, so
-    a grid killed while Tune was writing it leaves an empty file, and restoring that fails."""
+    """Whether Tune can read its record back: the newest ``experiment_state-*.json`` parses and the newest
+    searcher state (``basic-variant-state-*.json``, a pickle) loads. Tune rewrites both as it runs, so a grid
+    killed mid-write leaves one cut short; Tune's restore then fails and, on a record that was itself
+    restored, starts an empty grid."""
     states = sorted(experiment.glob("experiment_state-*.json"))
     if not states:
         return False
@@ -117,6 +119,14 @@ def tune_record_readable(experiment: Path) -> bool:
         json.loads(states[-1].read_text())
     except (OSError, ValueError):
         return False
+    searchers = sorted(experiment.glob("basic-variant-state-*.json"))  # Tune reads the newest by name
+    if searchers:
+        import ray.cloudpickle as cloudpickle
+
+        try:
+            cloudpickle.loads(searchers[-1].read_bytes())
+        except Exception:  # a cut pickle fails in several ways (EOF, UnpicklingError, ValueError)
+            return False
     return True
 
 
@@ -149,13 +159,18 @@ def fit(trials: list[Trial], *, experiment: Path, restore: bool, cpus_per_trial:
     from ray import tune
 
     trainable = tune.with_resources(run_trial, {"cpu": cpus_per_trial, "gpu": gpus_per_trial})
+    planned = [asdict(t) for t in trials]
+    # Given again on restore: should Tune fail to read its record back all the same, it logs the error and
+    # starts the grid afresh from this space (without it, with trials of an empty config), each trial resuming
+    # from its own run folder.
+    space = {"trial": tune.grid_search(planned), "cwd": os.getcwd()}
     if restore:
         print(f"[grid] restoring {experiment}", flush=True)
-        return tune.Tuner.restore(str(experiment), trainable, resume_unfinished=True, resume_errored=True).fit()
-    planned = [asdict(t) for t in trials]
+        return tune.Tuner.restore(str(experiment), trainable, param_space=space, resume_unfinished=True,
+                                  resume_errored=True).fit()
     tuner = tune.Tuner(
         trainable,
-        param_space={"trial": tune.grid_search(planned), "cwd": os.getcwd()},
+        param_space=space,
         tune_config=tune.TuneConfig(scheduler=scheduler, max_concurrent_trials=max_concurrent or None,
                                     trial_name_creator=lambda t: t.config["trial"]["name"],
                                     trial_dirname_creator=lambda t: t.config["trial"]["name"]),
@@ -256,6 +271,10 @@ def main(argv: list[str] | None = None) -> int:
         ray.shutdown()
     text, errors = summary(results)
     print(text)
+    missing = sorted({t.name for t in trials} - {r.config["trial"]["name"] for r in results})
+    if missing:  # Tune restarted from a record it could not read, with none of these: never a silent success
+        print(f"[grid] Tune ran no trial for {', '.join(missing)}; run the same command again", flush=True)
+        return 1
     return 1 if errors else 0
 
 

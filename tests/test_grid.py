@@ -2,6 +2,7 @@
 and the aggregation (on synthetic metrics.jsonl files with hand-computed means and stds)."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import signal
@@ -17,6 +18,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 ROOT = Path(__file__).resolve().parents[1]
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                               reason="the grid extra (Ray Tune) is not installed: pip install -e '.[grid]'")
 
 import aggregate
 import compare_logs
@@ -148,6 +151,7 @@ def test_bad_grids_are_errors(capsys, monkeypatch, tmp_path):
     assert "the grid runs on Ray Tune: pip install -e '.[grid]'" in capsys.readouterr().err
 
 
+@needs_ray
 def test_asha_stops_a_trial_below_the_rung_cutoff_in_frames():
     """ASHA as the grid configures it: rungs in frames, higher score better, 1/3 kept at each rung."""
     from ray.tune.schedulers import TrialScheduler
@@ -178,6 +182,7 @@ def _frames(run: Path) -> list[int]:
     return [json.loads(line)["frames"] for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@needs_ray
 @pytest.mark.timeout(600)
 def test_grid_trains_two_smoke_trials_on_ray_tune_and_never_reruns_them(tmp_path):
     import os
@@ -208,17 +213,27 @@ def test_grid_trains_two_smoke_trials_on_ray_tune_and_never_reruns_them(tmp_path
     assert again.returncode == 0 and "[grid] restoring" in again.stdout, again.stdout[-3000:]
     assert "2 trials: 2 done" in again.stdout
     assert all((run / "metrics.jsonl").read_bytes() == before[run] for run in runs)
+    # a kill while Tune wrote its searcher state leaves it cut short: the record goes aside, the grid starts
+    # afresh, and each trial finds its run already done
+    searcher = sorted(record.glob("basic-variant-state-*.json"))[-1]  # the newest is the one read
+    searcher.write_bytes(searcher.read_bytes()[:100])
+    cut = subprocess.run(_grid(out), capture_output=True, text=True, env=env, timeout=500)
+    assert cut.returncode == 0 and "2 trials: 2 done" in cut.stdout, cut.stdout[-3000:] + cut.stderr[-3000:]
+    assert "its Tune record is unreadable" in cut.stdout and "Failed to restore" not in cut.stdout + cut.stderr
+    assert all((run / "metrics.jsonl").read_bytes() == before[run] for run in runs)
     # a bigger grid over the same runs: its own Tune record; the finished runs report, only seed 2 trains
     more = subprocess.run(_grid(out, seeds=("0", "1", "2")), capture_output=True, text=True, env=env, timeout=500)
     assert more.returncode == 0 and "3 trials: 3 done" in more.stdout, more.stdout[-3000:]
     assert "[grid] edail_maze2d_0.01_s0: done" in more.stdout and "[grid] edail_maze2d_0.01_s2: new" in more.stdout
     assert all((run / "metrics.jsonl").read_bytes() == before[run] for run in runs)
-    assert len([p for p in out.iterdir() if p.name.startswith("tune_")]) == 2
+    records = [p.name for p in out.iterdir() if p.name.startswith("tune_")]
+    assert len(records) == 3 and f"{record.name}.unreadable" in records  # two grids, and the record set aside
     # naming another grid's record is refused (before Ray starts) rather than mixed in
     with pytest.raises(SystemExit, match="holds another grid; give another --name"):
         grid.main(_grid(out, "--name", record.name, seeds=("5",))[2:])
 
 
+@needs_ray
 def test_an_unreadable_tune_record_is_moved_aside_and_the_grid_starts_afresh(tmp_path, capsys):
     """A kill while Tune rewrites its experiment state leaves the file empty; restoring it would fail on the
     missing trials, so the record goes aside (nothing is lost: the trials resume from their run dirs)."""
@@ -248,6 +263,49 @@ def test_an_unreadable_tune_record_is_moved_aside_and_the_grid_starts_afresh(tmp
     assert not grid.tune_record_readable(record)  # no experiment state written yet
 
 
+@needs_ray
+def test_a_grid_that_tune_ran_only_in_part_exits_1_naming_the_missing_trials(tmp_path, monkeypatch, capsys):
+    """Should Tune start afresh from a record it cannot read and run fewer trials than planned, the grid
+    says which and exits 1 rather than printing a table of what ran as a success."""
+    import ray
+
+    monkeypatch.setattr(ray, "init", lambda **kwargs: None)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+
+    def result(seed: int):  # what Tune's ResultGrid yields, as far as the grid reads it
+        trial = {"name": f"edail_maze2d_0.01_s{seed}", "run_dir": str(tmp_path)}
+        return type("Result", (), {"config": {"trial": trial}, "metrics": {"frames": 10, "score": 0.5},
+                                   "error": None})()
+
+    argv = ["--tasks", "maze2d", "--seeds", "0", "1", "--total-frames", "10", "--output-dir", str(tmp_path)]
+    monkeypatch.setattr(grid, "fit", lambda trials, **kwargs: [result(0)])
+    assert grid.main(argv) == 1
+    out = capsys.readouterr().out
+    assert "1 trials: 0 done, 1 stopped, 0 errored" in out
+    assert "[grid] Tune ran no trial for edail_maze2d_0.01_s1; run the same command again" in out
+    monkeypatch.setattr(grid, "fit", lambda trials, **kwargs: [result(0), result(1)])
+    assert grid.main(argv) == 0
+
+
+@needs_ray
+def test_a_tune_record_with_its_searcher_state_cut_short_is_unreadable(tmp_path):
+    """Tune pickles its searcher's state beside the experiment state; a kill while it was written leaves a
+    cut pickle, on which Tune's own restore fails (and, for a record that was restored before, starts an
+    empty grid), so the record counts as unreadable and goes aside."""
+    import ray.cloudpickle as cloudpickle
+
+    (tmp_path / "experiment_state-2026-01-01_00-00-00.json").write_text('{"trial_data": []}')
+    searcher = cloudpickle.dumps({"_finished": True, "_iterators": []})
+    (tmp_path / "basic-variant-state-2026-01-01_00-00-00.json").write_bytes(searcher[:7])  # an older one, cut
+    (tmp_path / "basic-variant-state-2026-01-01_00-00-09.json").write_bytes(searcher)
+    assert grid.tune_record_readable(tmp_path)  # only the newest is read, by Tune as here
+    (tmp_path / "basic-variant-state-2026-01-01_00-00-09.json").write_bytes(searcher[:len(searcher) // 2])
+    assert not grid.tune_record_readable(tmp_path)
+    (tmp_path / "basic-variant-state-2026-01-01_00-00-09.json").write_bytes(b"")
+    assert not grid.tune_record_readable(tmp_path)
+
+
+@needs_ray
 @pytest.mark.timeout(600)
 def test_a_killed_grid_resumes_each_trial_from_its_own_checkpoint(tmp_path):
     """SIGKILL to the whole grid (driver, Ray, workers: a crashed node) once both runs have a checkpoint; the
