@@ -17,7 +17,9 @@ CONFIG = Config(
     task="fetchpush", total_frames=5_000_000, demo_fraction=0.01,
     disc=DiscConfig(hidden=1024, depth=3, lr=1e-3, batch_size=128, epochs=1),
     edail=EDAILConfig(bias=0.4, reward_norm=True),
-    ppo=PPOConfig(hidden=256, lr=1e-4, epochs=10, minibatches=32, entropy_coeff=1e-3),
+    # bootstrap_truncation: the reference's time limit sits under other wrappers, so an episode's end at the
+    # limit is a true terminal there (docs/concepts.md, "Deviations", row 1)
+    ppo=PPOConfig(hidden=256, lr=1e-4, epochs=10, minibatches=32, entropy_coeff=1e-3, bootstrap_truncation=False),
 )
 
 PRESET = "tuned"  # what the command runs by default; another --preset replaces it

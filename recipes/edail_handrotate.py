@@ -11,7 +11,9 @@ CONFIG = Config(
     task="handrotate", total_frames=5_000_000, demo_fraction=0.01,
     disc=DiscConfig(hidden=128, depth=1, lr=1e-4),
     edail=EDAILConfig(bias=0.4, reward_norm=False),
-    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4),
+    # bootstrap_truncation: the reference's time limit sits under other wrappers, so an episode's end at the
+    # limit is a true terminal there (docs/concepts.md, "Deviations", row 1)
+    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4, bootstrap_truncation=False),
 )
 
 if __name__ == "__main__":

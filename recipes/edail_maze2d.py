@@ -9,7 +9,9 @@ CONFIG = Config(
     task="maze2d", total_frames=10_000_000, demo_fraction=0.01,
     disc=DiscConfig(hidden=128, depth=3, lr=1e-3, epochs=5),
     edail=EDAILConfig(bias=0.4, reward_norm=False),
-    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4),
+    # bootstrap_truncation: the reference's time limit sits under other wrappers, so an episode's end at the
+    # limit is a true terminal there (docs/concepts.md, "Deviations", row 1)
+    ppo=PPOConfig(hidden=64, epochs=5, entropy_coeff=1e-4, bootstrap_truncation=False),
 )
 
 if __name__ == "__main__":

@@ -525,10 +525,8 @@ def update_rows(runner: Any) -> list[Row]:
     loss = other.ppo.loss
     rows.append(Row(f"2 losses, {epochs} steps, --clip-epsilon {clip:g}", d_c.losses, _tol(floor_k.losses, 1.0),
                     f"as above with clip {clip:g} (reference --clip-param); ours clips the ratio at "
-                    f"{float(loss.clip_epsilon):g} and the value at {float(loss.clip_value):g}: build.py build_ppo "
-                    f"passes clip_epsilon but not clip_value, so PPOUpdater's default 0.2 stays, while config.py "
-                    f"documents --clip-epsilon as 'also the value clip'. Not exercised by the Push configuration "
-                    f"(0.2 in both); no Deviations row covers it"))
+                    f"{float(loss.clip_epsilon):g} and the value at {float(loss.clip_value):g} (build.py build_ppo "
+                    f"passes --clip-epsilon as both, as the reference's one clip_param)"))
     return rows
 
 

@@ -99,7 +99,7 @@ class PPOUpdater:
             (``None``: constant lr).
         epochs, num_minibatches: PPO epochs and minibatches per epoch (reference: 4 × 32).
         clip_epsilon: ratio clip (0.2).
-        entropy_coeff: entropy bonus weight (reference Hopper/Walker: 1e-3).
+        entropy_coeff: entropy bonus weight (rlf's default 0.01; the EDAIL configs set 1e-3 or 1e-4).
         critic_coeff: ClipPPOLoss ``critic_coeff`` (0.25 = reference 0.5·0.5·MSE).
         clip_value: value-loss clip range (reference: 0.2; ``None`` disables).
         loss_critic_type: ``"l2"`` (reference), ``"smooth_l1"`` or ``"l1"``.
@@ -144,7 +144,7 @@ class PPOUpdater:
         epochs: int = 4,
         num_minibatches: int = 32,
         clip_epsilon: float = 0.2,
-        entropy_coeff: float = 0.0,
+        entropy_coeff: float = 0.01,
         critic_coeff: float = 0.25,
         clip_value: float | None = 0.2,
         loss_critic_type: str = "l2",
