@@ -51,3 +51,19 @@ def test_probe_trains_what_the_recipe_command_runs(monkeypatch, argv: list[str],
     base_lr = recipe_defaults("fetchpush")[0].ppo.lr
     assert base_lr != pytest.approx(3e-5)
     assert cfg.ppo.lr == pytest.approx(3e-5 if preset == "tuned" else base_lr)
+
+
+def test_a_stopped_oracle_run_resumes_where_it_stopped(tmp_path: Path) -> None:
+    """--resume loads the checkpoint's state and counters: the log goes on from the frames it stopped at."""
+    argv = ["--task", "fetchpush", "--reward", "success", "--preset", "smoke", "--reward-norm", "false",
+            "--output-dir", str(tmp_path), "--progress", "false", "--checkpoint-interval", "512"]
+    run = tmp_path / "ppo_success_fetchpush_s0"
+    main([*argv, "--stop-at-frames", "512"])
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert ckpt["frames"] == 512 and not (run / "final.pt").exists()
+    (first,) = (run / "metrics.jsonl").read_text().splitlines()
+    main([*argv, "--resume", str(run / "checkpoint.pt")])
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["frames"] for line in lines] == [512, 1024]
+    assert lines[0] == first  # kept as the first run logged it (its timings), not trained and logged again from 0
+    assert torch.load(run / "final.pt", weights_only=False)["iteration"] == 2

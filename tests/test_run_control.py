@@ -11,6 +11,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from edail_common.build import ENV_SEED_STRIDE
 from edail_common.config import Config
 from edail_common.run_control import RunControl
 from edail_trl.normalization import StableVecNorm
@@ -22,17 +23,31 @@ def config(tmp_path: Path, **overrides) -> Config:
     return Config.from_flat(**{**base, **overrides})
 
 
+class Collector:
+    """Records the seeds its envs are given (``reseed_collector`` calls ``set_seed`` then ``reset``)."""
+
+    def __init__(self) -> None:
+        self.seeds: list[int] = []
+
+    def set_seed(self, seed: int) -> None:
+        self.seeds.append(seed)
+
+    def reset(self) -> None:
+        pass
+
+
 class Run:
     """A RunControl with a linear layer and a normaliser as the run's state, driven through iterations of ``step`` frames."""
 
     def __init__(self, cfg: Config, reports: list | None = None) -> None:
+        self.collector = Collector()
         self.net = torch.nn.Linear(2, 1)
         self.vecnorm = StableVecNorm(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
         self.vecnorm._step(TensorDict(), TensorDict(observation=torch.tensor([[0.0], [2.0]]), batch_size=[2]))
         self.evaluated: list[int] = []
         report = None if reports is None else (lambda m, ckpt: reports.append((m["frames"], ckpt and ckpt.name)))
         self.rc = RunControl(cfg, report)
-        self.rc.resume({"net": self.net}, self.vecnorm)
+        self.rc.resume({"net": self.net}, self.vecnorm, self.collector)
         self.rc.start({"net": self.net}, self.vecnorm, evaluate=self.evaluate)
 
     def evaluate(self, frames: int) -> dict[str, float]:
@@ -72,6 +87,7 @@ def test_schedule_of_evaluations_checkpoints_and_reports(tmp_path: Path, exporte
     assert json.loads((d / "config.json").read_text())["checkpoint_interval"] == 1500
     assert run.evaluated == [2000, 4000, 5000]  # every eval_interval, and the final policy at 5000
     assert resets == [False, True, True, False, True]  # boundaries 1500, 3000, 4500 are crossed at 2k, 3k, 5k
+    assert run.collector.seeds == [0, ENV_SEED_STRIDE, 2 * ENV_SEED_STRIDE, 3 * ENV_SEED_STRIDE]  # start, each reset
     assert sorted(p.name for p in d.glob("checkpoint_*.pt")) == ["checkpoint_2000.pt", "checkpoint_3000.pt",
                                                                  "checkpoint_5000.pt"]
     assert torch.load(d / "final.pt", weights_only=True)["frames"] == 5000 and exported == [(5000, "policy.pt")]
@@ -84,8 +100,9 @@ def test_schedule_of_evaluations_checkpoints_and_reports(tmp_path: Path, exporte
 
 
 def test_without_reset_at_checkpoint_no_reseed_is_asked(tmp_path: Path) -> None:
-    run = Run(config(tmp_path, total_frames=3000))
+    run = Run(config(tmp_path, total_frames=3000, seed=4))
     assert run.iterate() == [False, False, False]
+    assert run.collector.seeds == [4]  # once, at the start
     assert torch.load(tmp_path / "rc" / "checkpoint.pt", weights_only=True)["frames"] == 3000
 
 
@@ -102,6 +119,8 @@ def test_stop_at_frames_checkpoints_and_a_resume_continues_the_counters(tmp_path
     torch.nn.init.zeros_(first.net.weight)  # the resumed run must load the checkpoint's weights, not these
     second = Run(config(tmp_path, resume=str(tmp_path / "rc" / "checkpoint.pt")))
     assert (second.rc.frames, second.rc.iteration, second.rc.boundary) == (3000, 3, 2)
+    assert second.collector.seeds == [2 * ENV_SEED_STRIDE]  # fresh episodes, seeded from the boundary resumed at
+    assert torch.equal(torch.get_rng_state(), ckpt["rng"])  # after the envs were seeded
     assert torch.equal(second.net.weight, ckpt["net"]["weight"])
     assert float(second.vecnorm._count["observation"]) == 5.0  # the checkpoint's statistics
     second.iterate()

@@ -22,8 +22,8 @@ from edail_trl import normalize_observation
 from edail_trl.data import demo_source, load_demos, validate_demos
 
 from .bc_trainer import train_bc
-from .build import (ACT, ADMISSIBLE, ENV_SEED_STRIDE, OBS, Components, build_components, close_collector,
-                    expert_pairs, make_collector, make_envs, reseed_collector)
+from .build import (ACT, ADMISSIBLE, OBS, Components, build_components, close_collector, expert_pairs,
+                    make_collector, make_envs)
 from .config import Config
 from .devices import learner_device, sync_collector_policy, to_learner
 from .evaluation import evaluate_now
@@ -146,12 +146,7 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
     comps = build_components(cfg, obs_dim, act_dim, train_env.action_spec, device)
     expert = expert.to(comps.device)
     collector = make_collector(cfg, train_env, comps.actor, vecnorm)
-    run.resume(comps.stateful(), vecnorm)
-    # Env states are not checkpointed: a resumed run starts fresh episodes, seeded from the checkpoint
-    # boundary. With reset_at_checkpoint the uninterrupted run does the same at every boundary, so that a
-    # resumed run collects exactly what it collects (docs/recipes.md); the reference never resets.
-    reseed_collector(cfg, collector, cfg.seed + run.boundary * ENV_SEED_STRIDE, running=False)
-    run.restore_rng()
+    run.resume(comps.stateful(), vecnorm, collector)  # and the envs seeded from the checkpoint boundary
     run.start(comps.stateful(), vecnorm,
               evaluate=lambda frames: evaluate_now(cfg, comps.actor, eval_env, eval_vecnorm, vecnorm, frames))
 
@@ -172,8 +167,7 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
             # 6. log / evaluate / checkpoint
             metrics.update(iteration_metrics(cfg, batch, comps))
             metrics.update({"time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
-            if run.end_iteration(metrics, batch.numel()):  # a checkpoint boundary, and envs reset there
-                reseed_collector(cfg, collector, cfg.seed + run.boundary * ENV_SEED_STRIDE, running=True)
+            run.end_iteration(metrics, batch.numel())
         return run.finish()
     finally:
         run.close()

@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 
 from edail_trl.errors import InputError
 
-from .build import load_vecnorm_state
+from .build import ENV_SEED_STRIDE, load_vecnorm_state, reseed_collector
 from .config import Config
 from .restore import export_policy
 from .run_io import (MetricsRecord, close_logger, load_checkpoint, load_run_checkpoint, log_metrics, make_logger,
@@ -34,7 +34,7 @@ class RunControl:
     loads the checkpoint ``cfg.run.resume`` names. Then, in ``train()``'s order:
 
     - :meth:`resume` loads that checkpoint into the run's state (its objects, the normaliser, the frame and
-      iteration counters) and :meth:`restore_rng` its torch RNG state, after the envs were reseeded;
+      iteration counters), seeds the collector's envs from its boundary and restores its torch RNG state;
     - :meth:`start` takes the state a checkpoint saves and the evaluation function, opens the logger, the
       metrics record and the progress bar, and installs the SIGINT/SIGTERM handler;
     - per iteration :meth:`count`, :meth:`check_finite` / :meth:`check_losses` (a non-finite value saves
@@ -73,28 +73,36 @@ class RunControl:
         self._bar: Any = None
         self._stop: GracefulStop | None = None
         self._next_eval: int | None = None
+        self._collector: Any = None
 
     # ----------------------------------------------------------------------------------------- set-up
-    def resume(self, state: dict[str, Any], vecnorm: Any) -> None:
-        """Load the checkpoint to resume from, if any, into ``state``'s objects and ``vecnorm``."""
+    def resume(self, state: dict[str, Any], vecnorm: Any, collector: Any = None) -> None:
+        """Load the checkpoint to resume from, if any, into ``state``'s objects and ``vecnorm``; seed
+        ``collector``'s envs from the checkpoint boundary (see :meth:`reseed`); then restore the checkpoint's
+        torch RNG state, and its CUDA generators' where it saved them and this machine has as many GPUs."""
         ckpt = self.resumed
-        if ckpt is None:
-            return
-        for key, obj in state.items():
-            obj.load_state_dict(ckpt[key])
-        load_vecnorm_state(vecnorm, ckpt["vecnorm"])
-        self.frames, self.iteration = ckpt["frames"], ckpt["iteration"]
-        interval = self.cfg.run.checkpoint_interval
-        self.boundary = self.frames // interval if interval else 0
-
-    def restore_rng(self) -> None:
-        """The torch RNG state of the checkpoint resumed from (after the envs were reseeded from it), and its
-        CUDA generators' where it saved them and this machine has as many GPUs."""
-        if self.resumed is not None:
-            torch.set_rng_state(self.resumed["rng"])
-            cuda = self.resumed.get("cuda_rng")
+        if ckpt is not None:
+            for key, obj in state.items():
+                obj.load_state_dict(ckpt[key])
+            load_vecnorm_state(vecnorm, ckpt["vecnorm"])
+            self.frames, self.iteration = ckpt["frames"], ckpt["iteration"]
+            interval = self.cfg.run.checkpoint_interval
+            self.boundary = self.frames // interval if interval else 0
+        self._collector = collector
+        if collector is not None:
+            self.reseed(running=False)
+        if ckpt is not None:
+            torch.set_rng_state(ckpt["rng"])
+            cuda = ckpt.get("cuda_rng")
             if cuda is not None and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
                 torch.cuda.set_rng_state_all(list(cuda))
+
+    def reseed(self, *, running: bool) -> None:
+        """Seed the collector's envs from the last checkpoint boundary k: ``seed + k * ENV_SEED_STRIDE``. Env
+        states are not checkpointed, so a resumed run starts fresh episodes seeded from its boundary; with
+        ``--reset-at-checkpoint`` an uninterrupted run does the same at every boundary, so that a resumed run
+        collects exactly what it collects (docs/recipes.md); the reference never resets."""
+        reseed_collector(self.cfg, self._collector, self.cfg.seed + self.boundary * ENV_SEED_STRIDE, running=running)
 
     def start(self, state: dict[str, Any], vecnorm: Any, evaluate: Evaluate) -> None:
         """Take what a checkpoint saves (``state``'s objects and ``vecnorm``) and how to evaluate; open the
@@ -146,7 +154,7 @@ class RunControl:
     def end_iteration(self, metrics: dict[str, float], frames: int) -> bool:
         """After an iteration of ``frames`` frames: evaluate if due (its values join ``metrics``), log, checkpoint
         at a checkpoint boundary, report, advance the progress bar. Returns whether a boundary was crossed and
-        the run resets its envs there (``--reset-at-checkpoint``): then the caller reseeds its collector."""
+        the run resets its envs there (``--reset-at-checkpoint``), which it then did (:meth:`reseed`)."""
         cfg = self.cfg
         if self._next_eval is not None and self.frames >= self._next_eval:
             self.last_eval, self._last_eval_frames = self._evaluate(self.frames), self.frames
@@ -165,7 +173,10 @@ class RunControl:
             self.report({"frames": self.frames, **self.last_eval}, self._unreported)
             self._unreported = None
         _advance(self._bar, frames, metrics, self.last_eval)
-        return crossed and cfg.research.reset_at_checkpoint
+        reset = crossed and cfg.research.reset_at_checkpoint
+        if reset and self._collector is not None:
+            self.reseed(running=True)
+        return reset
 
     def checkpoint(self, path: Path) -> None:
         """Save the run's full state (the objects given to :meth:`start`, the normaliser, the counters, the torch

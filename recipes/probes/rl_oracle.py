@@ -28,8 +28,7 @@ import torch
 from edail_common.config import Config, parse_args
 from edail_common.devices import learner_device, sync_collector_policy, to_learner
 from edail_common.entry import recipe_defaults
-from edail_common.build import (OBS, build_ppo, close_collector, make_collector, make_envs,
-                                reseed_collector)
+from edail_common.build import ACT, OBS, build_ppo, close_collector, make_collector, make_envs
 from edail_common.evaluation import evaluate_now
 from edail_common.loop import episode_stats
 from edail_common.run_control import RunControl
@@ -64,8 +63,8 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
     scaler = (DiscountedReturnNormalizer(gamma=cfg.ppo.gamma, start=cfg.edail.reward_norm_start).to(device)
               if cfg.edail.reward_norm else None)  # the main loop's
     collector = make_collector(cfg, train_env, actor, vecnorm)
-    reseed_collector(cfg, collector, cfg.seed, running=False)
     state = {"actor": actor, "critic": critic, "ppo": ppo, **({"reward_scaler": scaler} if scaler else {})}
+    run.resume(state, vecnorm, collector)  # --resume: the checkpoint's state, envs seeded from its boundary
     run.start(state, vecnorm, evaluate=lambda frames: evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm,
                                                                    frames))
     try:
@@ -75,6 +74,7 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
             batch = to_learner(next(batches), device)
             run.count(batch.numel())
             t1 = time.perf_counter()
+            run.check_finite(batch, (OBS, ACT))
             reward = oracle_reward(batch, kind)
             if scaler is not None:
                 reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
