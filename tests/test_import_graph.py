@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -44,7 +45,8 @@ def test_no_sys_path_edits() -> None:
     assert len(files) > 60
     for path in files:
         if path.name not in ("test_import_graph.py", "refpatches.py"):
-            assert "sys.path.insert" not in path.read_text(), path
+            edits = re.findall(r"sys\.path(?:\.insert|\.append|\.extend|\[[^\]]*\]\s*=|\s*[+]?=)", path.read_text())
+            assert not edits, (path, edits)
 
 
 def test_the_recipes_support_packages_import_from_anywhere(tmp_path: Path) -> None:

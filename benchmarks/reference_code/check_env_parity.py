@@ -1,13 +1,8 @@
 """Parity check: the reference's own FetchPush wrapper stack (goal_prox/envs/goal_check.py: GoalFetchInterface,
 BlockGripperActionWrapper, GoalCheckerWrapper, EasyObsFetchWrapper over gym.make('FetchPushEnvCustom-v0'), i.e.
 the shim) against the project's env (edail_trl.envs.fetch_push.make_gym_env()), same seed, same actions."""
-import os
-import sys
-REF = os.environ["REF_DIR"]
-sys.path[:0] = [os.path.dirname(os.path.abspath(__file__)), REF, os.path.join(REF, "rl-toolkit")]
-import argparse
 import numpy as np
-import refpatches  # noqa: F401  (applies the patches, registers the ids)
+import refpatches  # noqa: F401  (puts $REF_DIR on the path, applies the patches, registers the ids)
 import gym
 from goal_prox.envs.goal_check import GoalFetchInterface
 from rlf.args import get_default_parser

@@ -50,12 +50,11 @@ from torch import nn
 
 from parity_common import WEIGHT_MAP, Row
 
-from edail_common.build import Components, build_components, build_ppo
+from edail_common.build import OBS, Components, build_components, build_ppo
 from edail_common.config import Config, apply_preset
 from edail_common.entry import recipe_defaults
 from edail_trl.envs import make_env
 
-OBS = "observation"
 SEED = 0
 
 

@@ -25,7 +25,7 @@ from tensordict import TensorDict
 
 from edail_common.config import Config
 from edail_common.methods import METHODS
-from edail_common.restore import restore_run
+from edail_common.restore import draw_logits, restore_run
 
 from edail_trl.data import load_demos, subset_demos
 
@@ -47,10 +47,10 @@ def split_demos(cfg: Config, heldout: int, seed: int) -> tuple[TensorDict, Tenso
 @torch.no_grad()
 def mean_d(disc: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor, draws: int, seed: int) -> torch.Tensor:
     """Per pair, D = sigmoid(logit) averaged over ``draws`` single-draw evaluations (seeded, so two sets
-    probed with the same ``seed`` see the same sequence of draws)."""
+    probed with the same ``seed`` see the same sequence of draws): the mean of D, as ``disc/d_expert`` is,
+    not D of the mean logit (:func:`~edail_common.restore.averaged_d`)."""
     torch.manual_seed(seed)
-    td = TensorDict(observation=obs, action=act, batch_size=[obs.shape[0]])
-    return torch.stack([torch.sigmoid(disc(td.clone())["disc_logit"]) for _ in range(draws)]).mean(0)
+    return torch.sigmoid(draw_logits(disc, obs, act, draws)).mean(0)
 
 
 def memorisation(ckpt: str | Path | dict, heldout: int = 4096, draws: int = 8, seed: int = 0) -> dict[str, float]:
