@@ -436,3 +436,22 @@ def test_a_restored_split_has_the_runs_own_options() -> None:
     split = ExploratorySplit(capacity=5, tau_min=0.8, support_margin=0.5)
     run = restore_run({"config": cfg, "split": split.state_dict()})
     assert (run.split.tau_min, run.split.support_margin, run.split.tau) == (0.8, 0.5, 0.8)
+
+
+def test_a_restored_normaliser_and_actor_are_built_with_the_runs_own_options(final_checkpoint: Path) -> None:
+    # the normaliser and the actor come from build.py's builders too: a run with other normaliser rules and
+    # another policy width restores with them (its statistics and weights then load into them)
+    ckpt = torch.load(final_checkpoint, weights_only=False)
+    run = restore_run({**ckpt, "config": {**ckpt["config"], "obs_norm_counting": "per_env_step",
+                                          "obs_norm_scale": "add_eps", "obs_norm_decay": 0.999}})
+    vecnorm = run.vecnorm
+    assert (vecnorm.counting, vecnorm.scale_rule, vecnorm.decay) == ("per_env_step", "add_eps", 0.999)
+    assert vecnorm.frozen
+    from edail_common.restore import frozen_policy_env
+
+    wide = {**ckpt, "config": {**ckpt["config"], "ppo_hidden": 2 * ckpt["config"]["ppo_hidden"]}}
+    with pytest.raises(RuntimeError, match="size mismatch"):  # built as the config says, so the weights do not fit
+        frozen_policy_env(wide, 1, seed=0)
+    env, actor = frozen_policy_env(ckpt, 1, seed=0)
+    env.close()
+    assert all(torch.equal(value, ckpt["actor"][key]) for key, value in actor.state_dict().items())

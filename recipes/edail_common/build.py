@@ -151,15 +151,22 @@ def build_split(cfg: Config, device: torch.device | str = "auto") -> Exploratory
                             admit_key=ADMISSIBLE if cfg.research.explore_admissible else None)
 
 
+def build_actor_critic(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any = None,
+                       device: torch.device | str = "cpu") -> tuple[Any, Any]:
+    """The run's actor and critic (``--ppo-hidden``, ``--log-std-init``; actions bounded by ``action_spec``), on
+    ``device``: what a run trains and what its checkpoint's ``actor`` / ``critic`` load into."""
+    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
+                                      action_spec=action_spec)
+    return actor.to(device), critic.to(device)
+
+
 def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
                      device: torch.device | None = None) -> Components:
     """Actor/critic, discriminator + loss + optimiser, exploratory split, reward and PPO updater of ``cfg``, on
     ``device`` (default: ``--device``'s). Networks are moved before their optimisers are made."""
     device = learner_device(cfg.run.device) if device is None else device
     method = METHODS[cfg.method]
-    actor, critic = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
-                                      action_spec=action_spec)
-    actor, critic = actor.to(device), critic.to(device)
+    actor, critic = build_actor_critic(cfg, obs_dim, act_dim, action_spec, device)
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc = disc.to(device) if disc is not None else None
     admissible = admissible_rule(cfg.task) if cfg.research.explore_admissible else None  # fails before any frame
@@ -178,6 +185,14 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
                       method.raw_observations)
 
 
+def observation_normaliser(decay: float = 1.0, counting: str = "every_call", scale_rule: str = "clamp", *,
+                           stats: TensorDictBase | None = None, lock: Any = None) -> StableVecNorm:
+    """The observation normaliser of the training envs (``--obs-norm-decay``, ``--obs-norm-counting``,
+    ``--obs-norm-scale``), one set of statistics over every env of a batch; ``stats``/``lock``: shared ones."""
+    return StableVecNorm(in_keys=[OBS], decay=decay, reduce_batch_dims=True, shared_data=stats, lock=lock,
+                         counting=counting, scale_rule=scale_rule)
+
+
 def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float = 0.0,
                    stats: TensorDictBase | None = None, lock: Any = None, obs_norm_decay: float = 1.0,
                    obs_clip: float = 10.0, env_options: dict[str, Any] | None = None,
@@ -192,8 +207,7 @@ def make_train_env(task: str, num_envs: int, seed: int | None, init_noise: float
     build their env with this module-level function, so every worker updates the same statistics).
     ``env_options``: task options for ``make_env`` (see :func:`train_env_options`).
     """
-    vecnorm = StableVecNorm(in_keys=[OBS], decay=obs_norm_decay, reduce_batch_dims=True, shared_data=stats,
-                            lock=lock, counting=obs_norm_counting, scale_rule=obs_norm_scale)
+    vecnorm = observation_normaliser(obs_norm_decay, obs_norm_counting, obs_norm_scale, stats=stats, lock=lock)
     env = make_env(task, num_envs=num_envs, seed=seed, init_noise=init_noise, **(env_options or {}))
     env.append_transform(vecnorm)  # after the task's StepCounter + RewardSum (no nested TransformedEnv)
     if obs_clip:

@@ -26,10 +26,9 @@ from edail_trl import FrozenObservationNorm, denormalize_observation, normalize_
 from edail_trl.errors import InputError
 from edail_trl.exploration import ExploratorySplit
 from edail_trl.normalization import StableVecNorm
-from edail_trl.policies import make_actor_critic
 
-from .build import (ACT, OBS, build_split, env_vecnorm, expert_pairs, load_vecnorm_state, make_train_env,
-                    obs_norm_options, task_env_options)
+from .build import (ACT, OBS, build_actor_critic, build_split, env_vecnorm, expert_pairs, load_vecnorm_state,
+                    make_train_env, obs_norm_options, observation_normaliser, task_env_options)
 from .config import Config
 from .methods import METHODS, build_discriminator
 from .run_io import load_checkpoint
@@ -50,8 +49,8 @@ class RestoredRun:
     @functools.cached_property
     def vecnorm(self) -> StableVecNorm:
         """The run's observation normaliser with its checkpointed statistics, frozen."""
-        vecnorm = StableVecNorm(in_keys=[OBS], decay=self.cfg.env.obs_norm_decay, reduce_batch_dims=True,
-                                scale_rule=self.cfg.env.obs_norm_scale)
+        env = self.cfg.env
+        vecnorm = observation_normaliser(env.obs_norm_decay, env.obs_norm_counting, env.obs_norm_scale)
         with warnings.catch_warnings():  # a standalone normaliser in one process: its "not shared" warning is moot
             warnings.filterwarnings("ignore", category=UserWarning, message="VecNorm wasn't initialized")
             vecnorm.load_state_dict(self.ckpt["vecnorm"])
@@ -160,9 +159,8 @@ def frozen_policy_env(ckpt: dict, num_envs: int, seed: int, *,
         vecnorm = env_vecnorm(env)
         load_vecnorm_state(vecnorm, ckpt["vecnorm"] if stats is None else stats)
         vecnorm.freeze()
-        actor, _ = make_actor_critic(env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
-                                     hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
-                                     action_spec=env.action_spec)
+        actor, _ = build_actor_critic(cfg, env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
+                                      env.action_spec)
         actor.load_state_dict(ckpt["actor"])
     except BaseException:
         env.close()

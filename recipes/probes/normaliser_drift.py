@@ -26,9 +26,9 @@ import torch
 from tensordict import TensorDict
 
 from edail_common.methods import METHODS
+from edail_common.build import build_actor_critic
 from edail_common.restore import restore_run
 
-from edail_trl.policies import make_actor_critic
 
 
 @torch.no_grad()
@@ -46,7 +46,7 @@ def drift(first: str | Path | dict, second: str | Path | dict, draws: int = 16,
     if loc_a.shape != loc_b.shape:
         raise ValueError(f"observation sizes differ: {loc_a.shape[-1]} and {loc_b.shape[-1]}; same run needed")
     norm_a, norm_b = run_a.normalise(obs), run_b.normalise(obs)  # each with its statistics, then its clip
-    actor, _ = make_actor_critic(obs.shape[-1], act.shape[-1], hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init)
+    actor, _ = build_actor_critic(cfg, obs.shape[-1], act.shape[-1])
     actor.load_state_dict(run_a.ckpt["actor"])
     net = actor.module[0].module  # obs -> (loc, scale)
     (mu_a, std), (mu_b, _) = net(norm_a), net(norm_b)

@@ -28,12 +28,11 @@ import torch
 from edail_common.config import Config, parse_args
 from edail_common.devices import learner_device, sync_collector_policy, to_learner
 from edail_common.entry import recipe_defaults
-from edail_common.build import ACT, OBS, build_ppo, close_collector, make_collector, make_envs
+from edail_common.build import ACT, OBS, build_actor_critic, build_ppo, close_collector, make_collector, make_envs
 from edail_common.evaluation import evaluate_now
 from edail_common.loop import episode_stats
 from edail_common.run_control import RunControl
 
-from edail_trl.policies import make_actor_critic
 from edail_trl.rewards import DiscountedReturnNormalizer
 
 REWARDS = ("success", "dense")
@@ -55,10 +54,8 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
     torch.set_num_threads(cfg.run.threads)
     device = learner_device(cfg.run.device)
     train_env, vecnorm, eval_env, eval_vecnorm = make_envs(cfg)
-    actor, critic = make_actor_critic(train_env.observation_spec[OBS].shape[-1], train_env.action_spec.shape[-1],
-                                      hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
-                                      action_spec=train_env.action_spec)
-    actor, critic = actor.to(device), critic.to(device)
+    actor, critic = build_actor_critic(cfg, train_env.observation_spec[OBS].shape[-1],
+                                       train_env.action_spec.shape[-1], train_env.action_spec, device)
     ppo = build_ppo(cfg, actor, critic)
     scaler = (DiscountedReturnNormalizer(gamma=cfg.ppo.gamma, start=cfg.edail.reward_norm_start).to(device)
               if cfg.edail.reward_norm else None)  # the main loop's

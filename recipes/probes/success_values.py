@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 
 from edail_common.evaluation import first_episodes
+from edail_common.build import OBS, build_actor_critic
 from edail_common.restore import frozen_policy_env, restore_run
 
-from edail_trl.policies import make_actor_critic
 
 
 def success_values(path: str | Path, episodes: int = 200, *, seed: int = 20_000) -> dict[str, float]:
@@ -35,8 +35,8 @@ def success_values(path: str | Path, episodes: int = 200, *, seed: int = 20_000)
         raise ValueError(f"{path}: needs an adversarial run's checkpoint (with a 'critic'); a BC run has none")
     env, actor = frozen_policy_env(ckpt, episodes, seed)
     try:
-        _, critic = make_actor_critic(env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1],
-                                      hidden=cfg.ppo.hidden, action_spec=env.action_spec)
+        _, critic = build_actor_critic(cfg, env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1],
+                                       env.action_spec)
         critic.load_state_dict(ckpt["critic"])
         at_success, visited = [], []
         finished = torch.zeros(episodes, dtype=torch.bool)
