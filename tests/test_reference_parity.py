@@ -15,6 +15,7 @@ from torchrl.modules import ValueOperator
 ROOT = Path(__file__).resolve().parents[1]
 
 import edail_common.loop as loop
+import edail_common.run_control as run_control
 from edail_common import Config
 from edail_common.config import apply_preset
 import edail_common.build as build
@@ -172,13 +173,13 @@ def test_default_batch_is_32_envs_by_128_steps() -> None:
 
 def test_no_env_reset_at_a_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[int] = []
-    real = loop.reseed_collector
+    real = run_control.reseed_collector  # RunControl seeds the envs at the start and at a reset boundary
 
     def recording(cfg: Config, collector, seed: int, *, running: bool) -> None:
         calls.append(seed)
         real(cfg, collector, seed, running=running)
 
-    monkeypatch.setattr(loop, "reseed_collector", recording)
+    monkeypatch.setattr(run_control, "reseed_collector", recording)
     base = apply_preset(Config.from_flat(task="maze2d"), "smoke").replace(total_frames=2048,
                                checkpoint_interval=512, eval_interval=0, output_dir=str(tmp_path), logger="none",
                                progress=False)
