@@ -272,8 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     text, errors = summary(results)
     print(text)
     missing = sorted({t.name for t in trials} - {r.config["trial"]["name"] for r in results})
-    if missing:  # Tune restarted from a record it could not read, with none of these: never a silent success
-        print(f"[grid] Tune ran no trial for {', '.join(missing)}; run the same command again", flush=True)
+    if missing:  # stopped before Tune made them, or Tune restarted without them: never a silent success
+        print(f"[grid] not started: {', '.join(missing)}; the same command again runs them", flush=True)
         return 1
     return 1 if errors else 0
 

@@ -282,7 +282,7 @@ def test_a_grid_that_tune_ran_only_in_part_exits_1_naming_the_missing_trials(tmp
     assert grid.main(argv) == 1
     out = capsys.readouterr().out
     assert "1 trials: 0 done, 1 stopped, 0 errored" in out
-    assert "[grid] Tune ran no trial for edail_maze2d_0.01_s1; run the same command again" in out
+    assert "[grid] not started: edail_maze2d_0.01_s1; the same command again runs them" in out
     monkeypatch.setattr(grid, "fit", lambda trials, **kwargs: [result(0), result(1)])
     assert grid.main(argv) == 0
 
