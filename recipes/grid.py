@@ -130,10 +130,11 @@ def tune_record_readable(experiment: Path) -> bool:
     return True
 
 
-def restorable(experiment: Path, trials: list[Trial]) -> bool:
+def restorable(experiment: Path, trials: list[Trial], max_concurrent: int = 0) -> bool:
     """Whether ``experiment`` holds this grid's Tune record (then it is restored); another grid there is an
-    error rather than a silent mix. An unreadable record is moved aside and the grid starts afresh, which
-    loses nothing: every trial resumes from its own run directory's ``checkpoint.pt``."""
+    error rather than a silent mix. An unreadable record, or one made with another ``max_concurrent`` (Tune keeps
+    that in its searcher's state and restores it), is moved aside and the grid starts afresh, which loses nothing:
+    every trial resumes from its own run directory's ``checkpoint.pt``."""
     from ray import tune
 
     if not tune.Tuner.can_restore(str(experiment)):
@@ -142,14 +143,24 @@ def restorable(experiment: Path, trials: list[Trial]) -> bool:
     if not plan_file.exists() or json.loads(plan_file.read_text()) != [asdict(t) for t in trials]:
         raise SystemExit(f"{experiment} holds another grid; give another --name (or none)")
     if not tune_record_readable(experiment):
-        aside, n = experiment.with_name(f"{experiment.name}.unreadable"), 1
-        while aside.exists():
-            aside, n = experiment.with_name(f"{experiment.name}.unreadable{n}"), n + 1
-        experiment.rename(aside)
-        print(f"[grid] {experiment}: its Tune record is unreadable (killed while Tune wrote it), moved to "
-              f"{aside.name}; starting afresh, each trial from its own checkpoint", flush=True)
+        move_aside(experiment, "unreadable", "its Tune record is unreadable (killed while Tune wrote it)")
+        return False
+    options = experiment / "grid_options.json"  # absent from records made before it was written: kept as they are
+    if options.exists() and json.loads(options.read_text()).get("max_concurrent") != max_concurrent:
+        move_aside(experiment, f"max_concurrent_{json.loads(options.read_text()).get('max_concurrent')}",
+                   f"its Tune record runs another --max-concurrent than {max_concurrent}")
         return False
     return True
+
+
+def move_aside(experiment: Path, suffix: str, why: str) -> None:
+    """Rename a Tune record to ``<name>.<suffix>`` (``<suffix>1``, ... beside an earlier one), never over one."""
+    aside, n = experiment.with_name(f"{experiment.name}.{suffix}"), 1
+    while aside.exists():
+        aside, n = experiment.with_name(f"{experiment.name}.{suffix}{n}"), n + 1
+    experiment.rename(aside)
+    print(f"[grid] {experiment}: {why}, moved to {aside.name}; starting afresh, each trial from its own "
+          "checkpoint", flush=True)
 
 
 def fit(trials: list[Trial], *, experiment: Path, restore: bool, cpus_per_trial: float = 1,
@@ -180,6 +191,7 @@ def fit(trials: list[Trial], *, experiment: Path, restore: bool, cpus_per_trial:
     )
     experiment.mkdir(parents=True, exist_ok=True)
     (experiment / "grid_plan.json").write_text(json.dumps(planned, indent=1))
+    (experiment / "grid_options.json").write_text(json.dumps({"max_concurrent": max_concurrent}))
     return tuner.fit()
 
 
@@ -250,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         parser.error("the grid runs on Ray Tune: pip install -e '.[grid]' (make setup installs it)")
     experiment = experiment_dir(args.output_dir, trials, args.name)
-    restore = restorable(experiment, trials)
+    restore = restorable(experiment, trials, args.max_concurrent)
 
     # the trials import the recipes (edail_<task>, edail_common) by module name
     path = os.pathsep.join(p for p in (str(RECIPES), os.environ.get("PYTHONPATH", "")) if p)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -261,6 +262,14 @@ def test_an_unreadable_tune_record_is_moved_aside_and_the_grid_starts_afresh(tmp
     record.mkdir()
     (record / "tuner.pkl").write_bytes(b"")
     assert not grid.tune_record_readable(record)  # no experiment state written yet
+    # a record made with another --max-concurrent goes aside too: Tune would restore the old value
+    shutil.rmtree(record)
+    write_record('{"trial_data": []}')
+    (record / "grid_options.json").write_text(json.dumps({"max_concurrent": 1}))
+    assert grid.restorable(record, trials, max_concurrent=1)
+    assert not grid.restorable(record, trials, max_concurrent=2) and not record.exists()
+    assert (tmp_path / f"{record.name}.max_concurrent_1" / "grid_plan.json").exists()
+    assert "its Tune record runs another --max-concurrent than 2" in capsys.readouterr().out
 
 
 @needs_ray
