@@ -146,8 +146,9 @@ def restorable(experiment: Path, trials: list[Trial], max_concurrent: int = 0) -
         move_aside(experiment, "unreadable", "its Tune record is unreadable (killed while Tune wrote it)")
         return False
     options = experiment / "grid_options.json"  # absent from records made before it was written: kept as they are
-    if options.exists() and json.loads(options.read_text()).get("max_concurrent") != max_concurrent:
-        move_aside(experiment, f"max_concurrent_{json.loads(options.read_text()).get('max_concurrent')}",
+    recorded = json.loads(options.read_text()).get("max_concurrent") if options.exists() else max_concurrent
+    if recorded != max_concurrent:
+        move_aside(experiment, f"max_concurrent_{recorded}",
                    f"its Tune record runs another --max-concurrent than {max_concurrent}")
         return False
     return True
