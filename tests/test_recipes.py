@@ -227,7 +227,7 @@ def test_exploratory_extent_hand_computed() -> None:
     import math
 
     import torch
-    from edail_common.loop import exploratory_extent
+    from edail_common.split_step import exploratory_extent
     from tensordict import TensorDict
 
     batch = TensorDict(observation=torch.tensor([[[5.0, -3.0], [-9.0, 0.0]]]),
@@ -240,18 +240,20 @@ def test_exploratory_extent_hand_computed() -> None:
 
 
 def test_reward_draws_builds_the_rollout_scorer(tmp_path: Path) -> None:
-    """``reward_draws = K > 1`` builds the reward's scorer, the mean of K calls of the trained D; K = 1 uses D
-    itself; a smoke run with K = 3 trains end to end."""
+    """``reward_draws = K > 1`` builds the reward's re-scorer, the mean of K calls of the trained D; K = 1 keeps
+    the logit of step 4's one draw (an identity); a smoke run with K = 3 trains end to end."""
+    import torch
     from edail_common.build import build_components
     from edail_trl.discriminators import DrawAveragedLogit
     from torchrl.data import Bounded
 
     spec = Bounded(-1.0, 1.0, shape=(3,))
     one = build_components(smoke(tmp_path), 16, 3, spec)
-    assert one.scorer is one.disc
+    batch = TensorDict(disc_logit=torch.ones(2, 1), batch_size=[2])
+    assert one.rescore(batch) is batch and torch.equal(batch["disc_logit"], torch.ones(2, 1))
     three = build_components(smoke(tmp_path, reward_draws=3), 16, 3, spec)
-    assert isinstance(three.scorer, DrawAveragedLogit) and three.scorer.module is three.disc
-    assert three.scorer.num_draws == 3
+    assert isinstance(three.rescore, DrawAveragedLogit) and three.rescore.module is three.disc
+    assert three.rescore.num_draws == 3
     assert "eval/success_rate" in train(smoke(tmp_path, reward_draws=3))
 
 
@@ -270,7 +272,7 @@ def components_and_rollout(cfg: Config):
 
 def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> None:
     """In ``imitation_update`` the exploratory split scores with ``comps.disc`` (one draw, the reference's
-    selection) and the reward with ``comps.scorer``: here disc says logit +10 (every pair >= tau) and the scorer
+    selection) and the reward with ``comps.rescore``: here disc says logit +10 (every pair >= tau) and the scorer
     -10, so every pair is exploratory and the raw reward is -10 + b."""
     import torch
     from edail_common.build import env_vecnorm
@@ -281,7 +283,7 @@ def test_split_reads_one_draw_and_reward_reads_the_draw_mean(tmp_path: Path) -> 
     try:
         expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
         constant = lambda value: lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), value))  # noqa: E731
-        comps.disc, comps.scorer = constant(10.0), constant(-10.0)  # the loss keeps the real discriminator
+        comps.disc, comps.rescore = constant(10.0), constant(-10.0)  # the loss keeps the real discriminator
         imitation_update(cfg, comps, batch, expert, env_vecnorm(env), batch.numel())
     finally:
         env.close()
@@ -314,6 +316,40 @@ def test_support_margin_gates_the_split_with_the_expert_box(tmp_path: Path) -> N
     assert 0 < inside.sum() < inside.numel()  # the gate removed some pairs D would have admitted
     with pytest.raises(ValueError, match="--explore-support-margin must be >= 0, got -0.5"):
         Config.from_flat(explore_support_margin=-0.5)
+
+
+def test_a_method_without_exploratory_positives_splits_nothing(tmp_path: Path) -> None:
+    """DRAIL's step 4 is :class:`NoSplit`: with D saying "exploratory" to every pair, no pair is marked, the buffer
+    stays empty and the logged fraction is 0; EDAIL's is the gated split, which marks them all."""
+    import torch
+    from edail_common.build import env_vecnorm
+    from edail_common.loop import imitation_update
+    from edail_common.split_step import GatedSplit, NoSplit
+
+    for method, split_kind, marked in (("drail", NoSplit, False), ("edail", GatedSplit, True)):
+        cfg = smoke(tmp_path, method=method, tau_min=0.0, reward_norm=False)
+        env, comps, batch = components_and_rollout(cfg)
+        try:
+            expert = TensorDict(observation=torch.randn(64, 16), action=torch.randn(64, 3), batch_size=[64])
+            comps.disc = lambda td: td.set("disc_logit", torch.full((*td.batch_size, 1), 10.0))
+            metrics, _ = imitation_update(cfg, comps, batch, expert, env_vecnorm(env), batch.numel())
+        finally:
+            env.close()
+        assert isinstance(comps.explore, split_kind), method
+        assert ("exploratory" in batch.keys()) == marked and (len(comps.split) > 0) == marked, method
+        assert metrics["disc/exploratory_fraction"] == float(marked), method
+
+
+def test_a_gated_split_needs_its_rule_exactly_when_the_split_reads_one() -> None:
+    from edail_common.split_step import GatedSplit
+
+    from edail_trl.exploration import ExploratorySplit
+
+    with pytest.raises(ValueError, match="give an admissible rule exactly when the split has an admit_key "
+                                         r"\(admit_key='admissible', rule given: False\)"):
+        GatedSplit(ExploratorySplit(admit_key="admissible"))
+    with pytest.raises(ValueError, match="admit_key=None, rule given: True"):
+        GatedSplit(ExploratorySplit(), admissible=lambda obs: obs[..., 0] > 0)
 
 
 def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_path: Path) -> None:
@@ -514,7 +550,11 @@ def test_bootstrap_success_positive_mode_from_the_command_line(tmp_path: Path,
     assert len(updates) == 2 and all("ppo/success_bootstrap_fraction" in row for row in updates)
 
 
-@pytest.mark.parametrize("module", ["build", "config", "entry", "loop", "methods", "run_io"])  # the shared modules that have examples
+SHARED = ROOT / "recipes" / "edail_common"
+EXAMPLES = sorted(p.stem for p in SHARED.glob("*.py") if ">>>" in p.read_text())  # the shared modules with examples
+
+
+@pytest.mark.parametrize("module", EXAMPLES)
 def test_recipe_module_examples_run(module: str) -> None:
     """The docstring examples of the recipes' shared modules run (the library's run in test_nets_diffusion)."""
     import doctest

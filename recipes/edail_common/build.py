@@ -28,6 +28,7 @@ from edail_trl.transforms import AsymmetricReward
 from .config import Config
 from .devices import collector_devices, learner_device
 from .methods import METHODS, SMILING_BATCH, SMILING_LR, SMILING_STEPS_PER_FRAME, build_discriminator
+from .split_step import GatedSplit, NoSplit
 
 OBS, ACT = "observation", "action"
 EVAL_SEED_OFFSET = 10_000  # evaluation env i of a run seeded seed + EVAL_SEED_OFFSET + i: never a training seed
@@ -45,8 +46,8 @@ class Components:
     trainer: DiscriminatorTrainer  # the discriminator, its loss and optimiser, and the exploratory split
     reward: AsymmetricReward
     ppo: PPOUpdater
-    scorer: Any  # scores rollouts for the reward: disc, or DrawAveragedLogit(disc, reward_draws)
-    admissible: Any = None  # the task's admissible rule with --explore-admissible (raw obs -> bool), else None
+    rescore: Any  # what the reward reads: DrawAveragedLogit(disc, reward_draws) re-scores; Identity keeps step 4's
+    explore: GatedSplit | NoSplit = dataclasses.field(default_factory=NoSplit)  # step 4's split, gates included
     bootstrap_success: bool | str = False  # PPOUpdater.bootstrap_success of --bootstrap-success ...
     bootstrap_success_until: int = 0  # ... until this many frames (0: for the whole run)
     device: torch.device = torch.device("cpu")  # the learner's: every module, buffer and optimiser state above
@@ -55,16 +56,6 @@ class Components:
     @property
     def split(self) -> ExploratorySplit:
         return self.trainer.split
-
-    def split_batch(self, batch: TensorDictBase, expert: TensorDictBase, vecnorm: VecNormV2) -> None:
-        """Step 4's exploratory split of a D-scored ``batch`` (normalised observations), with the admission
-        options the split was built with: the support box of the ``expert`` pairs (normalised with the same
-        statistics) and the task's admissibility rule, which reads raw observations (``vecnorm`` inverts)."""
-        if self.split.support_margin is not None:
-            self.split.update_support(expert[OBS])
-        if self.admissible is not None:
-            batch.set(ADMISSIBLE, self.admissible(denormalize_observation(batch.select(OBS), vecnorm)[OBS]))
-        self.split(batch)
 
     def disc_inputs(self, raw_expert: TensorDictBase, expert: TensorDictBase, agent: TensorDictBase,
                     vecnorm: VecNormV2) -> tuple[TensorDictBase, TensorDictBase]:
@@ -91,18 +82,29 @@ class Components:
         return self.ppo.update(batch)
 
     def bootstraps_success(self, frames: int) -> bool | str:
-        """``PPOUpdater.bootstrap_success`` of the update that brings the run to ``frames``.
+        """``PPOUpdater.bootstrap_success`` of the update that brings the run to ``frames``
+        (:func:`bootstrap_success_at`).
 
         >>> comps = Components(*[None] * 7, bootstrap_success=True, bootstrap_success_until=8192)
         >>> [comps.bootstraps_success(f) for f in (4096, 8192)]
         [True, False]
         """
-        until = self.bootstrap_success_until
-        return False if until and frames >= until else self.bootstrap_success
+        return bootstrap_success_at(self.bootstrap_success, self.bootstrap_success_until, frames)
 
     def stateful(self) -> dict[str, Any]:
         return {"actor": self.actor, "critic": self.critic, "ppo": self.ppo, "disc": self.disc,
                 "disc_optim": self.trainer.optimizer, "split": self.split, "reward": self.reward}
+
+
+def bootstrap_success_at(setting: bool | str, until: int, frames: int) -> bool | str:
+    """``PPOUpdater.bootstrap_success`` of the update that brings a run to ``frames``: ``setting``
+    (``--bootstrap-success``) until ``until`` frames (``--bootstrap-success-until``; 0: the whole run), then
+    False, the reference's true terminals.
+
+    >>> [bootstrap_success_at("positive", 8192, f) for f in (4096, 8192)], bootstrap_success_at(True, 0, 10**9)
+    (['positive', False], True)
+    """
+    return False if until and frames >= until else setting
 
 
 def build_ppo(cfg: Config, actor: Any, critic: Any) -> PPOUpdater:
@@ -151,6 +153,14 @@ def build_split(cfg: Config, device: torch.device | str = "auto") -> Exploratory
                             admit_key=ADMISSIBLE if cfg.research.explore_admissible else None)
 
 
+def build_split_step(cfg: Config, split: ExploratorySplit) -> GatedSplit | NoSplit:
+    """Step 4 of ``cfg``'s method: ``split`` with the gates ``cfg`` turns on (with ``--explore-admissible``, the
+    task's rule), or :class:`NoSplit` for a method without exploratory positives."""
+    if not cfg.exploratory:
+        return NoSplit()
+    return GatedSplit(split, admissible_rule(cfg.task) if cfg.research.explore_admissible else None)
+
+
 def build_actor_critic(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any = None,
                        device: torch.device | str = "cpu") -> tuple[Any, Any]:
     """The run's actor and critic (``--ppo-hidden``, ``--log-std-init``; actions bounded by ``action_spec``), on
@@ -169,8 +179,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
     actor, critic = build_actor_critic(cfg, obs_dim, act_dim, action_spec, device)
     disc = build_discriminator(method, cfg, obs_dim, act_dim)
     disc = disc.to(device) if disc is not None else None
-    admissible = admissible_rule(cfg.task) if cfg.research.explore_admissible else None  # fails before any frame
     split = build_split(cfg, device).to(device)
+    explore = build_split_step(cfg, split)  # an unknown rule fails here, before any frame
     trainer = build_trainer(cfg, disc, split)
     reward = AsymmetricReward(bias=cfg.edail.bias, reward_map=method.reward_map,
                               normalize_returns=cfg.edail.reward_norm, gamma=cfg.ppo.gamma,
@@ -179,8 +189,8 @@ def build_components(cfg: Config, obs_dim: int, act_dim: int, action_spec: Any,
     draws = cfg.research.reward_draws
     if method.raw_observations and draws > 1:
         raise InputError(f"--reward-draws averages a classifier's draws; --method {cfg.method} takes none")
-    scorer = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else disc
-    return Components(actor, critic, disc, trainer, reward, ppo, scorer, admissible,
+    rescore = DrawAveragedLogit(disc, draws) if disc is not None and draws > 1 else torch.nn.Identity()
+    return Components(actor, critic, disc, trainer, reward, ppo, rescore, explore,
                       cfg.research.bootstrap_success, cfg.research.bootstrap_success_until, device,
                       method.raw_observations)
 

@@ -22,7 +22,7 @@ from edail_trl import normalize_observation
 from edail_trl.data import demo_source, load_demos, validate_demos
 
 from .bc_trainer import train_bc
-from .build import (ACT, ADMISSIBLE, OBS, Components, build_components, close_collector, expert_pairs,
+from .build import (ACT, OBS, Components, build_components, close_collector, expert_pairs,
                     make_collector, make_envs)
 from .config import Config
 from .devices import learner_device, sync_collector_policy, to_learner
@@ -42,31 +42,6 @@ def episode_stats(batch: TensorDictBase) -> dict[str, float]:
             "train/episodes": float(done.sum().item())}
 
 
-def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase) -> dict[str, float]:
-    """How far this batch's exploratory pairs lie from the expert data, in normalised units.
-
-    ``disc/exploratory_obs_absmax``: the mean, over the pairs the split selected in this batch, of the
-    pair's largest ``|normalised feature|`` (NaN when none was selected); ``disc/expert_obs_absmax``: the same
-    for the expert set, which comes normalised with the same statistics (the iteration's expert batch). A gap of an order of magnitude means D admits
-    pairs far outside the data it was trained on, where its score is an extrapolation: on FetchPush 1 % that
-    was the block knocked off the table (docs/experiments/exploratory-buffer-fallen-blocks.md).
-
-        >>> from tensordict import TensorDict
-        >>> from torchrl.envs import VecNormV2
-        >>> vn = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-        >>> _ = vn._step(TensorDict(), TensorDict(observation=torch.tensor([[0.0], [2.0]]), batch_size=[2]))
-        >>> batch = TensorDict(observation=torch.tensor([[5.0], [-1.0]]), exploratory=torch.tensor([[True], [False]]),
-        ...                    batch_size=[2])
-        >>> expert = normalize_observation(TensorDict(observation=torch.tensor([[1.5], [3.0]]), batch_size=[2]), vn)
-        >>> {k: round(v, 2) for k, v in exploratory_extent(batch, expert).items()}
-        {'disc/exploratory_obs_absmax': 5.0, 'disc/expert_obs_absmax': 1.25}
-    """
-    selected = batch["exploratory"].reshape(-1)
-    absmax = lambda obs: obs.reshape(-1, obs.shape[-1]).abs().amax(-1)  # noqa: E731
-    return {"disc/exploratory_obs_absmax": absmax(batch[OBS])[selected].mean().item(),
-            "disc/expert_obs_absmax": absmax(expert[OBS]).mean().item()}
-
-
 def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expert: TensorDictBase,
                      vecnorm: VecNormV2, frames: int) -> tuple[dict[str, float], dict[str, float]]:
     """Steps 2-5 of one iteration on a collected ``batch`` that brings the run to ``frames`` (modified in place:
@@ -81,15 +56,11 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     update = comps.trainer.update(expert_in, agent_in)
     metrics = {f"disc/{k}": v for k, v in update.items()}
     t2 = time.perf_counter()
-    # 4. D once per pair -> split; with reward_draws > 1 the reward reads the mean of that many more draws
+    # 4. D once per pair -> split (with its gates; none for a method without exploratory positives) and reward
     with torch.no_grad():
         comps.score(batch, agent_in)
-        if cfg.exploratory:
-            comps.split_batch(batch, expert, vecnorm)
-            metrics.update(exploratory_extent(batch, expert))
-        if comps.scorer is not comps.disc:
-            comps.scorer(batch)
-        comps.reward(batch)
+        metrics.update(comps.explore(batch, expert, vecnorm))
+        comps.reward(comps.rescore(batch))  # with reward_draws > 1 the mean of that many more draws
     t3 = time.perf_counter()
     # 5. PPO
     metrics.update({f"ppo/{k}": v for k, v in comps.ppo_update(batch, frames).items()})
@@ -97,15 +68,11 @@ def imitation_update(cfg: Config, comps: Components, batch: TensorDictBase, expe
     return metrics, {"time/disc_s": t2 - t1, "time/reward_s": t3 - t2, "time/ppo_s": t4 - t3}
 
 
-def iteration_metrics(cfg: Config, batch: TensorDictBase, comps: Components) -> dict[str, float]:
-    """What step 6 logs of a batch after the update: its training episodes, D on it, the split, the reward."""
-    exploratory = cfg.exploratory
+def iteration_metrics(batch: TensorDictBase, comps: Components) -> dict[str, float]:
+    """What step 6 logs of a batch after the update: its training episodes, D on it, the buffer, the reward."""
     return {**episode_stats(batch),
             "disc/buffer_size": float(len(comps.split)),
-            "disc/exploratory_fraction": batch["exploratory"].float().mean().item() if exploratory else 0.0,
             "disc/d_batch": torch.sigmoid(batch["disc_logit"]).mean().item(),
-            **({"disc/inadmissible_fraction": 1.0 - batch[ADMISSIBLE].float().mean().item()}
-               if exploratory and comps.admissible is not None else {}),
             "reward/mean": batch["next", "reward"].mean().item(),
             "reward/std": batch["next", "reward"].std().item()}
 
@@ -165,7 +132,7 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
             t4 = time.perf_counter()
             run.check_losses(metrics)  # stop before a broken state can overwrite checkpoint.pt
             # 6. log / evaluate / checkpoint
-            metrics.update(iteration_metrics(cfg, batch, comps))
+            metrics.update(iteration_metrics(batch, comps))
             metrics.update({"time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
             run.end_iteration(metrics, batch.numel())
         return run.finish()
