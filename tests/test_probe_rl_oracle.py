@@ -67,3 +67,18 @@ def test_a_stopped_oracle_run_resumes_where_it_stopped(tmp_path: Path) -> None:
     assert [json.loads(line)["frames"] for line in lines] == [512, 1024]
     assert lines[0] == first  # kept as the first run logged it (its timings), not trained and logged again from 0
     assert torch.load(run / "final.pt", weights_only=False)["iteration"] == 2
+
+
+def test_probe_switches_success_bootstrapping_off_at_the_recipe_frame(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--bootstrap-success-until`` acts on the oracle's PPO as on the recipe's: the smoke run's two 512-frame
+    updates bootstrap successes, then not from 1024 frames on."""
+    from edail_trl.ppo import PPOUpdater
+
+    seen = []
+    real = PPOUpdater.update
+    monkeypatch.setattr(PPOUpdater, "update", lambda self, batch: (seen.append(self.bootstrap_success),
+                                                                   real(self, batch))[1])
+    main(["--task", "fetchpush", "--preset", "smoke", "--bootstrap-success", "true",
+          "--bootstrap-success-until", "1024", "--output-dir", str(tmp_path), "--progress", "false"])
+    assert seen == [True, False]

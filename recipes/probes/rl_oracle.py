@@ -5,7 +5,7 @@
 
 An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
 ``PPOUpdater`` (what the task's recipe command runs, its default ``PRESET`` included, and every recipe flag:
-``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success``, ...) on the same training envs, normaliser
+``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success`` and its ``--bootstrap-success-until``, ...) on the same training envs, normaliser
 and collector, but with no discriminator: ``("next", "reward")`` is
 
 * ``success``: 1 on the step that reaches the goal, else 0 (a sparse oracle of the tasks that end at success);
@@ -28,7 +28,8 @@ import torch
 from edail_common.config import Config, parse_args
 from edail_common.devices import learner_device, sync_collector_policy, to_learner
 from edail_common.entry import recipe_defaults
-from edail_common.build import ACT, OBS, build_actor_critic, build_ppo, close_collector, make_collector, make_envs
+from edail_common.build import (ACT, OBS, bootstrap_success_at, build_actor_critic, build_ppo, close_collector,
+                                make_collector, make_envs)
 from edail_common.evaluation import evaluate_now
 from edail_common.loop import episode_stats
 from edail_common.run_control import RunControl
@@ -76,6 +77,8 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
             if scaler is not None:
                 reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
             batch["next", "reward"] = reward
+            ppo.bootstrap_success = bootstrap_success_at(cfg.research.bootstrap_success,
+                                                         cfg.research.bootstrap_success_until, run.frames)
             metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
             sync_collector_policy(collector, actor)
             now = time.perf_counter()
