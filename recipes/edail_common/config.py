@@ -421,9 +421,6 @@ def _flat_fields() -> tuple[dict[str, tuple[str | None, str]], dict[str, tuple[A
 
 FLAT_FIELDS, CHOICES = _flat_fields()
 
-# Defaults that changed after runs were saved without the field: the value those runs used.
-# Fields saved configs may hold that are no longer settings: ``exploratory`` is the method's
-# (``Config.exploratory``), and every saved run held its method's value.
 # The valid range of every numeric field, checked where a config is made (Config.validate); a numeric field
 # without an entry fails tests/test_robustness.py.
 RANGE_RULES: dict[str, tuple[Any, str]] = {
@@ -446,7 +443,10 @@ NUMERIC_RANGES: dict[str, str] = {
     **dict.fromkeys(("demo_fraction", "obs_norm_decay"), "fraction"),
     **dict.fromkeys(("bias", "log_std_init"), "finite"),
 }
+# Fields saved configs may hold that are no longer settings: ``exploratory`` is the method's
+# (``Config.exploratory``), and every saved run held its method's value.
 RETIRED_FIELDS = ("exploratory",)
+# Defaults that changed after runs were saved without the field: the value those runs used.
 SAVED_DEFAULTS: dict[str, Any] = {"obs_norm_decay": 0.9999, "obs_clip": 0.0,  # EMA, no clip
                                    "reset_at_checkpoint": True, "explore_sampling": "with_replacement",
                                    "explore_gate": "batch"}
