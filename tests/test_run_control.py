@@ -24,10 +24,17 @@ def config(tmp_path: Path, **overrides) -> Config:
 
 
 class Collector:
-    """Records the seeds its envs are given (``reseed_collector`` calls ``set_seed`` then ``reset``)."""
+    """Batches of ``step`` frames (``observation`` = ``value``); records the seeds its envs are given
+    (``reseed_collector`` calls ``set_seed`` then ``reset``)."""
 
     def __init__(self) -> None:
         self.seeds: list[int] = []
+        self.step, self.value = 1000, 0.0
+
+    def __iter__(self):
+        while True:
+            yield TensorDict(observation=torch.full((self.step, 1), self.value), action=torch.zeros(self.step, 1),
+                             batch_size=[self.step])
 
     def set_seed(self, seed: int) -> None:
         self.seeds.append(seed)
@@ -56,10 +63,10 @@ class Run:
 
     def iterate(self, step: int = 1000) -> list[bool]:
         resets = []
+        self.collector.step = step
         try:
-            while self.rc.running():
-                self.rc.count(step)
-                resets.append(self.rc.end_iteration({"time/fps": 1.0, "ppo/loss_objective": 0.5}, step))
+            for batch in self.rc.batches(torch.device("cpu")):
+                resets.append(self.rc.end_iteration({"ppo/loss_objective": 0.5}, batch.numel()))
             self.result = self.rc.finish()
         finally:
             self.rc.close()
@@ -95,6 +102,7 @@ def test_schedule_of_evaluations_checkpoints_and_reports(tmp_path: Path, exporte
     assert reports == [(2000, "checkpoint.pt"), (4000, "checkpoint.pt"), (5000, "final.pt")]
     rows = logged(d)
     assert [r["frames"] for r in rows] == [1000, 2000, 3000, 4000, 5000, 5000]
+    assert all(r["time/fps"] > 0 and r["time/collect_s"] >= 0 for r in rows[:-1])  # each iteration's speed
     assert [r.get("eval/success_rate") for r in rows] == [None, 0.2, None, 0.4, None, 0.5]
     assert run.result == {"eval/success_rate": 0.5}
 
@@ -139,9 +147,18 @@ def test_non_finite_loss_or_batch_saves_nonfinite_pt_and_raises(tmp_path: Path) 
         batch = TensorDict(observation=torch.tensor([[0.0, math.inf]]), action=torch.zeros(1, 1), batch_size=[1])
         with pytest.raises(FloatingPointError, match="non-finite observation or action collected at 1000"):
             run.rc.check_finite(batch, ("observation", "action"))
+        run.collector.value = math.nan  # the batches a loop iterates are checked before it sees them
+        with pytest.raises(FloatingPointError, match="non-finite observation or action collected at 2000"):
+            next(run.rc.batches(torch.device("cpu")))
     finally:
         run.rc.close()
-    assert torch.load(tmp_path / "rc" / "nonfinite.pt", weights_only=True)["frames"] == 1000
+    assert torch.load(tmp_path / "rc" / "nonfinite.pt", weights_only=True)["frames"] == 2000  # the latest stop
+
+
+def test_batches_need_the_collector_given_to_resume(tmp_path: Path) -> None:
+    rc = RunControl(config(tmp_path))
+    with pytest.raises(RuntimeError, match="RunControl.batches: give the collector to resume\\(\\) first"):
+        next(rc.batches(torch.device("cpu")))
 
 
 def test_a_signal_stops_after_the_iteration_and_close_restores_the_handler(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ from .bc_trainer import train_bc
 from .build import (ACT, OBS, Components, build_components, close_collector, expert_pairs,
                     make_collector, make_envs)
 from .config import Config
-from .devices import learner_device, sync_collector_policy, to_learner
+from .devices import learner_device, sync_collector_policy
 from .evaluation import evaluate_now
 from .methods import METHODS
 from .run_control import Report, RunControl
@@ -118,22 +118,13 @@ def train(cfg: Config, report: Report | None = None) -> dict[str, float]:
               evaluate=lambda frames: evaluate_now(cfg, comps.actor, eval_env, eval_vecnorm, vecnorm, frames))
 
     try:
-        batches = iter(collector)
-        while run.running():
-            # 1. collect
-            t0 = time.perf_counter()
-            batch = to_learner(next(batches), comps.device)
-            run.count(batch.numel())
-            t1 = time.perf_counter()
-            run.check_finite(batch, (OBS, ACT))  # before it reaches D, GAE, PPO
+        for batch in run.batches(comps.device):  # 1. collect (counted; checked finite before D, GAE, PPO)
             # 2-5. discriminator update, tau, D once -> split and reward, PPO
             metrics, timing = imitation_update(cfg, comps, batch, expert, vecnorm, run.frames)
             sync_collector_policy(collector, comps.actor)
-            t4 = time.perf_counter()
             run.check_losses(metrics)  # stop before a broken state can overwrite checkpoint.pt
             # 6. log / evaluate / checkpoint
-            metrics.update(iteration_metrics(batch, comps))
-            metrics.update({"time/fps": batch.numel() / (t4 - t0), "time/collect_s": t1 - t0, **timing})
+            metrics.update(iteration_metrics(batch, comps), **timing)
             run.end_iteration(metrics, batch.numel())
         return run.finish()
     finally:

@@ -9,16 +9,18 @@ from __future__ import annotations
 import json
 import math
 import signal
+import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import torch
 from tensordict import TensorDictBase
 
 from edail_trl.errors import InputError
 
-from .build import ENV_SEED_STRIDE, load_vecnorm_state, reseed_collector
+from .build import ACT, ENV_SEED_STRIDE, OBS, load_vecnorm_state, reseed_collector
 from .config import Config
+from .devices import to_learner
 from .restore import export_policy
 from .run_io import (MetricsRecord, close_logger, load_checkpoint, load_run_checkpoint, log_metrics, make_logger,
                      save_checkpoint)
@@ -37,8 +39,9 @@ class RunControl:
       iteration counters), seeds the collector's envs from its boundary and restores its torch RNG state;
     - :meth:`start` takes the state a checkpoint saves and the evaluation function, opens the logger, the
       metrics record and the progress bar, and installs the SIGINT/SIGTERM handler;
-    - per iteration :meth:`count`, :meth:`check_finite` / :meth:`check_losses` (a non-finite value saves
-      ``nonfinite.pt`` and raises before it can reach ``checkpoint.pt``) and :meth:`end_iteration`;
+    - per iteration a batch of :meth:`batches` (counted, checked finite: a non-finite value saves
+      ``nonfinite.pt`` and raises before it can reach ``checkpoint.pt``), :meth:`check_losses` and
+      :meth:`end_iteration`;
     - :meth:`finish` at the end (a stopped run checkpoints; a finished one evaluates its final policy and writes
       ``final.pt`` and ``policy.pt``), and :meth:`close` in any case.
 
@@ -74,6 +77,7 @@ class RunControl:
         self._stop: GracefulStop | None = None
         self._next_eval: int | None = None
         self._collector: Any = None
+        self._collected_at = self._collect_s = 0.0  # when the iteration's batch was asked for; how long it took
 
     # ----------------------------------------------------------------------------------------- set-up
     def resume(self, state: dict[str, Any], vecnorm: Any, collector: Any = None) -> None:
@@ -127,6 +131,22 @@ class RunControl:
         """Whether another iteration runs: frames left and no stop requested."""
         return self.frames < self.cfg.total_frames and not self.stopping()
 
+    def batches(self, device: torch.device, keys: Iterable[str] = (OBS, ACT)) -> Iterator[TensorDictBase]:
+        """Step 1 of every iteration while the run is :meth:`running`: the next batch of the collector given to
+        :meth:`resume`, on the learner's ``device``, counted (:meth:`count`) and checked finite in ``keys``
+        (:meth:`check_finite`, before it reaches D, GAE and PPO). :meth:`end_iteration` logs the iteration's
+        ``time/fps`` and ``time/collect_s`` from when the batch was asked for."""
+        if self._collector is None:
+            raise RuntimeError("RunControl.batches: give the collector to resume() first")
+        collected = iter(self._collector)
+        while self.running():
+            self._collected_at = time.perf_counter()
+            batch = to_learner(next(collected), device)
+            self._collect_s = time.perf_counter() - self._collected_at
+            self.count(batch.numel())
+            self.check_finite(batch, keys)
+            yield batch
+
     def count(self, frames: int) -> None:
         """Count one iteration of ``frames`` collected frames."""
         self.frames += frames
@@ -152,10 +172,13 @@ class RunControl:
                                  f"{self.dir / 'nonfinite.pt'}; the last good one is checkpoint.pt")
 
     def end_iteration(self, metrics: dict[str, float], frames: int) -> bool:
-        """After an iteration of ``frames`` frames: evaluate if due (its values join ``metrics``), log, checkpoint
-        at a checkpoint boundary, report, advance the progress bar. Returns whether a boundary was crossed and
-        the run resets its envs there (``--reset-at-checkpoint``), which it then did (:meth:`reseed`)."""
+        """After an iteration of ``frames`` frames: its speed (``time/fps``, ``time/collect_s``) joins ``metrics``;
+        evaluate if due (its values join ``metrics`` too), log, checkpoint at a checkpoint boundary, report,
+        advance the progress bar. Returns whether a boundary was crossed and the run resets its envs there
+        (``--reset-at-checkpoint``), which it then did (:meth:`reseed`)."""
         cfg = self.cfg
+        metrics.update({"time/fps": frames / (time.perf_counter() - self._collected_at),
+                        "time/collect_s": self._collect_s})
         if self._next_eval is not None and self.frames >= self._next_eval:
             self.last_eval, self._last_eval_frames = self._evaluate(self.frames), self.frames
             metrics.update(self.last_eval)

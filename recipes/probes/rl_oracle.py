@@ -26,9 +26,9 @@ import time
 import torch
 
 from edail_common.config import Config, parse_args
-from edail_common.devices import learner_device, sync_collector_policy, to_learner
+from edail_common.devices import learner_device, sync_collector_policy
 from edail_common.entry import recipe_defaults
-from edail_common.build import (ACT, OBS, bootstrap_success_at, build_actor_critic, build_ppo, close_collector,
+from edail_common.build import (OBS, bootstrap_success_at, build_actor_critic, build_ppo, close_collector,
                                 make_collector, make_envs)
 from edail_common.evaluation import evaluate_now
 from edail_common.loop import episode_stats
@@ -66,13 +66,8 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
     run.start(state, vecnorm, evaluate=lambda frames: evaluate_now(cfg, actor, eval_env, eval_vecnorm, vecnorm,
                                                                    frames))
     try:
-        batches = iter(collector)
-        while run.running():
-            t0 = time.perf_counter()
-            batch = to_learner(next(batches), device)
-            run.count(batch.numel())
+        for batch in run.batches(device):  # counted, checked finite
             t1 = time.perf_counter()
-            run.check_finite(batch, (OBS, ACT))
             reward = oracle_reward(batch, kind)
             if scaler is not None:
                 reward = scaler(reward, batch["next", "done"], time_dim=batch.ndim - 1)
@@ -81,9 +76,8 @@ def run(cfg: Config, kind: str) -> dict[str, float]:
                                                          cfg.research.bootstrap_success_until, run.frames)
             metrics = {f"ppo/{k}": v for k, v in ppo.update(batch).items()}
             sync_collector_policy(collector, actor)
-            now = time.perf_counter()
-            metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(), "time/ppo_s": now - t1,
-                                                     "time/fps": batch.numel() / (now - t0)})
+            metrics.update(episode_stats(batch), **{"reward/mean": reward.mean().item(),
+                                                     "time/ppo_s": time.perf_counter() - t1})
             run.check_losses(metrics)
             run.end_iteration(metrics, batch.numel())
         return run.finish()
