@@ -1,26 +1,32 @@
 """Aggregate a folder of runs into a markdown results table and Fig. 3/4-style curves.
 
     python recipes/aggregate.py runs/grid [more folders] --out docs/results_grid.md --budgets 2.5e5 5e5 1e6
+    python recipes/aggregate.py docs/results/paper_budgets --reference maze2d=0.8312 hopper=3346.36 ...
 
-Every folder under the given ones that holds ``metrics.jsonl`` and ``config.json`` is a run. Runs are grouped
+Every folder under the given ones that holds ``metrics.jsonl`` (or its gzipped copy, as committed under
+``docs/results/``) and ``config.json`` is a run; it is finished when it holds ``final.pt`` or its log reaches its end
+(:func:`logged_to_end`). Runs are grouped
 by ``(task, method, demo_fraction)`` (``--group-by`` adds config fields, e.g. ``bias`` for a sweep). For each
 group the table gives mean ± std over seeds (population std, as the curves' bands) of the task's metric
 (``eval/success_rate`` in %, or ``eval/return`` for hopper / walker) at the last evaluation, and at each frame
 budget the last evaluation at or before it. A run counts at a budget only once it has logged that many frames;
 a run whose evaluations are all at frame 0 (BC: no env interaction) counts everywhere. One PNG per (task,
-fraction) goes next to the markdown file (``--figures``), with BC drawn as a horizontal line as in the paper.
+fraction) goes next to the markdown file (``--figures``), with BC drawn as a horizontal line as in the paper,
+and with ``--reference TASK=VALUE`` a dashed line at the paper's number for that task (in the metric's units:
+a success rate as a fraction).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from run_logs import aggregate, read_curve, read_rows, save_figure, task_metric
+from run_logs import aggregate, draw_reference, read_curve, read_rows, save_figure, task_metric
 
 from edail_trl.errors import InputError, run_command
 
@@ -43,8 +49,10 @@ class RunData:
 
 
 def find_runs(roots: list[Path]) -> list[Path]:
-    """Every folder under ``roots`` (or a root itself) with both ``metrics.jsonl`` and ``config.json``."""
-    found = {p.parent for root in roots for p in Path(root).rglob("metrics.jsonl")}
+    """Every folder under ``roots`` (or a root itself) with both ``metrics.jsonl`` (or ``metrics.jsonl.gz``) and
+    ``config.json``."""
+    found = {p.parent for root in roots for name in ("metrics.jsonl", "metrics.jsonl.gz")
+             for p in Path(root).rglob(name)}
     return sorted(p for p in found if (p / "config.json").is_file())
 
 
@@ -61,7 +69,20 @@ def load_run(path: Path, metric: str | None = None) -> RunData | None:
         frames, values = read_curve(path, metric)
     except ValueError:  # no evaluation logged yet
         return None
-    return RunData(path, config, frames, values, last, (path / "final.pt").exists())
+    return RunData(path, config, frames, values, last, (path / "final.pt").exists() or logged_to_end(config, rows))
+
+
+def logged_to_end(config: dict, rows: list[dict]) -> bool:
+    """Whether a run's log reaches its end: ``total_frames`` env frames, or BC's ``bc_steps`` (it takes no frames).
+
+    >>> logged_to_end({"total_frames": 100}, [{"frames": 96}]), logged_to_end({"total_frames": 100}, [{"frames": 104}])
+    (False, True)
+    >>> logged_to_end({"total_frames": 100, "bc_steps": 50}, [{"frames": 0, "bc/step": 50.0}])
+    True
+    """
+    last = rows[-1] if rows else {}
+    return (last.get("frames", 0) >= config.get("total_frames", math.inf)
+            or last.get("bc/step", 0) >= config.get("bc_steps", math.inf))
 
 
 def value_at(run: RunData, budget: float | None) -> float | None:
@@ -155,9 +176,10 @@ def _key_cell(key: str, value) -> str:
     return str(value)
 
 
-def plot_task(runs: list[RunData], metric: str, out: Path, title: str) -> None:
+def plot_task(runs: list[RunData], metric: str, out: Path, title: str, reference: float | None = None) -> None:
     """Curves of one (task, fraction): one line + band per method (mean ± std over seeds on a common grid,
-    ``plot_curves.aggregate``); offline methods (BC) as a horizontal line with a band."""
+    ``run_logs.aggregate``); offline methods (BC) as a horizontal line with a band; ``reference`` (the paper's
+    number, in the metric's units) as a dashed line."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -167,22 +189,26 @@ def plot_task(runs: list[RunData], metric: str, out: Path, title: str) -> None:
     for run in runs:
         by_method[run.config["method"]].append(run)
     scale = 100.0 if metric == "eval/success_rate" else 1.0
-    for method, members in sorted(by_method.items()):
-        label = f"{method} ({len(members)} seed{'s' * (len(members) > 1)})"
+    for i, (method, members) in enumerate(sorted(by_method.items())):
+        label, color = f"{method} ({len(members)} seed{'s' * (len(members) > 1)})", f"C{i}"  # one colour a method
         if all(r.offline for r in members):
             mean, std = mean_std([float(r.values[-1]) for r in members])
-            line = ax.axhline(mean * scale, linestyle="--", label=label)
-            ax.axhspan((mean - std) * scale, (mean + std) * scale, color=line.get_color(), alpha=0.15)
+            ax.axhline(mean * scale, linestyle="--", label=label, color=color)
+            ax.axhspan((mean - std) * scale, (mean + std) * scale, color=color, alpha=0.15)
             continue
         grid, mean, std = aggregate([(r.frames, r.values) for r in members if not r.offline])
-        (line,) = ax.plot(grid, mean * scale, label=label)
-        ax.fill_between(grid, (mean - std) * scale, (mean + std) * scale, color=line.get_color(), alpha=0.25)
+        ax.plot(grid, mean * scale, label=label, color=color)
+        ax.fill_between(grid, (mean - std) * scale, (mean + std) * scale, color=color, alpha=0.25)
+    if reference is not None:
+        draw_reference(ax, reference * scale, "paper, EDAIL")
     save_figure(fig, ax, out, ylabel="success rate (%)" if scale == 100.0 else "return", title=title)
 
 
 def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | None = None,
-        group_by: tuple[str, ...] = DEFAULT_GROUP_BY, plots: bool = True) -> list[dict]:
-    """Aggregate ``roots`` into the markdown file ``out`` and the PNGs; returns the table rows."""
+        group_by: tuple[str, ...] = DEFAULT_GROUP_BY, plots: bool = True,
+        references: dict[str, float] | None = None) -> list[dict]:
+    """Aggregate ``roots`` into the markdown file ``out`` and the PNGs (``references``: ``{task: the paper's
+    number}``, drawn dashed); returns the table rows."""
     runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None]
     if not runs:
         missing = [str(r) for r in roots if not Path(r).exists()]
@@ -197,11 +223,25 @@ def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | 
             panels[(r.config["task"], r.config["demo_fraction"])].append(r)
         for (task, fraction), members in sorted(panels.items()):
             path = figures_dir / f"curves_{task}_{fraction:g}.png"
-            plot_task(members, task_metric(task), path, f"{task}, {fraction * 100:g}% of the demonstrations")
+            plot_task(members, task_metric(task), path, f"{task}, {fraction * 100:g}% of the demonstrations",
+                      (references or {}).get(task))
             figures.append(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(markdown(rows, budgets, group_by, figures, out.parent))
     return rows
+
+
+def task_value(text: str) -> tuple[str, float]:
+    """``"maze2d=0.8312"`` -> ``("maze2d", 0.8312)``: one ``--reference``.
+
+    >>> task_value("hopper=3346.36")
+    ('hopper', 3346.36)
+    """
+    task, sep, value = text.partition("=")
+    try:
+        return task, float(value) if sep and task else float("x")
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected TASK=VALUE (e.g. maze2d=0.8312), got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -212,8 +252,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--figures", type=Path, default=None, help="PNG folder (default: <out dir>/figures)")
     parser.add_argument("--group-by", nargs="+", default=list(DEFAULT_GROUP_BY))
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--reference", nargs="*", type=task_value, default=[], metavar="TASK=VALUE",
+                        help="the paper's number for a task, drawn dashed (success as a fraction: maze2d=0.8312)")
     args = parser.parse_args(argv)
-    rows = run(args.roots, args.out, args.budgets, args.figures, tuple(args.group_by), not args.no_plots)
+    rows = run(args.roots, args.out, args.budgets, args.figures, tuple(args.group_by), not args.no_plots,
+               dict(args.reference))
     print(f"wrote {args.out} ({len(rows)} groups)")
 
 

@@ -448,6 +448,34 @@ def test_aggregation_group_by_extra_field_and_cli(synthetic_runs, tmp_path, caps
     assert not (tmp_path / "figures").exists()
 
 
+def test_aggregation_reads_committed_logs_and_draws_the_paper_number(tmp_path, capsys):
+    """Committed runs (``metrics.jsonl.gz``, no ``final.pt``) aggregate like live ones: finished when their log
+    reaches ``total_frames`` (BC: ``bc_steps``); ``--reference TASK=VALUE`` draws the paper's number."""
+    import gzip
+
+    root = tmp_path / "committed"
+    for name, config, rows in [
+            ("edail_maze2d_0.01_s0", dict(total_frames=300), [{"frames": 300, "eval/success_rate": 0.8}]),
+            ("edail_maze2d_0.01_s1", dict(total_frames=300), [{"frames": 200, "eval/success_rate": 0.6}]),
+            ("bc_maze2d_0.01_s0", dict(total_frames=300, bc_steps=50),
+             [{"frames": 0, "bc/step": 50.0, "eval/success_rate": 0.4}])]:
+        run = root / name
+        run.mkdir(parents=True)
+        method = name.split("_")[0]
+        (run / "config.json").write_text(json.dumps(dict(task="maze2d", method=method, seed=int(name[-1]),
+                                                         demo_fraction=0.01, **config)))
+        (run / "metrics.jsonl.gz").write_bytes(gzip.compress("".join(json.dumps(r) + "\n" for r in rows).encode()))
+    out = tmp_path / "r.md"
+    aggregate.main([str(root), "--out", str(out), "--budgets", "--reference", "maze2d=0.8312"])
+    text = out.read_text()
+    assert "| maze2d | edail | 1% | 2 (1 finished) | 70.0 ± 10.0 |" in text
+    assert "| maze2d | bc | 1% | 1 | 40.0 ± 0.0 |" in text
+    assert (tmp_path / "figures" / "curves_maze2d_0.01.png").stat().st_size > 1000
+    with pytest.raises(SystemExit):
+        aggregate.main([str(root), "--out", str(out), "--reference", "maze2d"])
+    assert "expected TASK=VALUE (e.g. maze2d=0.8312), got 'maze2d'" in capsys.readouterr().err
+
+
 # ---- window means -----------------------------------------------------------------------------------------------
 
 def test_window_means_reads_plain_and_gzipped_logs_and_skips_nan(tmp_path, capsys):
@@ -559,3 +587,10 @@ def test_compare_logs_docstring_example_runs():
 
     result = doctest.testmod(compare_logs)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_aggregate_docstring_examples_run():
+    import doctest
+
+    result = doctest.testmod(aggregate, optionflags=doctest.ELLIPSIS)
+    assert result.attempted >= 4 and result.failed == 0

@@ -27,7 +27,12 @@ def draw(ax, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]], *, per_seed
             for frames, values in curves:
                 ax.plot(frames, values, color=line.get_color(), linewidth=0.6, alpha=0.5)
     if reference is not None:
-        ax.axhline(reference, color="black", linestyle="--", linewidth=1, label=f"{reference_label} ({reference:g})")
+        draw_reference(ax, reference, reference_label)
+
+
+def draw_reference(ax, value: float, label: str = "paper") -> None:
+    """A dashed black horizontal line at ``value``, labelled ``label (value)``: a paper's number on a figure."""
+    ax.axhline(value, color="black", linestyle="--", linewidth=1, label=f"{label} ({value:g})")
 
 
 def save_figure(fig, ax, out: Path, *, ylabel: str, title: str) -> None:
