@@ -68,3 +68,26 @@ def test_run_policy_file_evaluates_exactly_as_its_checkpoint(tmp_path: Path) -> 
     assert evaluate.evaluate_checkpoint(exported, episodes=4, seed=5) == from_ckpt
     with pytest.raises(ValueError, match="need a training checkpoint, not a policy file"):
         evaluate.evaluate_checkpoint(run / "policy.pt", episodes=4, normaliser_from=run / "final.pt")
+
+
+SHIPPED = sorted((ROOT / "docs" / "results" / "policies").glob("*.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_each_shipped_policy_is_the_run_its_name_says(path: Path) -> None:
+    """Every policy in docs/results/policies loads and is named after the run that made it."""
+    meta = torch.load(path, weights_only=True)["metadata"]
+    assert path.stem.startswith(f"{meta['method']}_{meta['task']}_{meta['demo_fraction']:g}_s{meta['seed']}")
+    policy = load_policy(path, deterministic=True)
+    state = torch.load(path, weights_only=True)
+    out = policy(TensorDict(observation=torch.zeros(3, state["obs_dim"]), batch_size=[3]))
+    assert out["action"].shape == (3, state["act_dim"]) and torch.isfinite(out["action"]).all()
+
+
+def test_a_shipped_maze2d_policy_still_solves_the_maze() -> None:
+    """The Maze2D EDAIL policy of seed 0 at 1e7 frames, measured at 80.5 % on 200 episodes, succeeds in at least
+    half of 20 (P(< 10 of 20 | p = 0.8) < 0.001): a change to the env, the normaliser or the policy file that
+    breaks a trained policy fails here."""
+    result = evaluate.evaluate_checkpoint(ROOT / "docs" / "results" / "policies" / "edail_maze2d_0.01_s0_1e7.pt",
+                                          episodes=20)
+    assert result["success_rate"] >= 0.5, result
