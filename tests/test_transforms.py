@@ -96,10 +96,11 @@ def test_reward_runs_the_discriminator_once_when_no_logit():
     assert torch.equal(out["next", "reward"], out["disc_logit"] + 0.4)
 
 
-def reference_normalisation(r, done, gamma=0.99):
-    """The reference's loop: running discounted return per env, RunningMeanStd (count 1e-4), r / std."""
+def reference_normalisation(r, done, gamma=0.99, start="first_reward"):
+    """The reference's loop: running discounted return per env, started at the first reward (so its first value
+    is (1 + gamma) r_0; ``start="zero"``: at 0, the recipes' default), RunningMeanStd (count 1e-4), r / std."""
     mean, var, count = 0.0, 1.0, 1e-4
-    ret = torch.zeros(r.shape[0], dtype=torch.float64)
+    ret = r[:, 0].double().clone() if start == "first_reward" else torch.zeros(r.shape[0], dtype=torch.float64)
     out = torch.empty_like(r, dtype=torch.float64)
     for t in range(r.shape[1]):
         ret = ret * gamma + r[:, t].double()
@@ -129,6 +130,11 @@ def test_return_normalisation_matches_the_reference_loop():
     single = AsymmetricReward(0.4, normalize_returns=True)(batch[0].clone())
     ref_single = reference_normalisation(logits[:1] + 0.4, done[:1])
     assert torch.allclose(single["next", "reward"].squeeze(-1).double(), ref_single[0], atol=1e-6)
+    # the recipes' start, at 0
+    zero = AsymmetricReward(0.4, normalize_returns=True, return_start="zero")(batch.clone())
+    expected_zero = reference_normalisation(logits + 0.4, done, start="zero")
+    assert torch.allclose(zero["next", "reward"].squeeze(-1).double(), expected_zero, atol=1e-6)
+    assert not torch.allclose(expected_zero, expected, atol=1e-6)  # the two starts differ
 
 
 def test_return_normalisation_state_dict_and_freeze():

@@ -86,8 +86,9 @@ class AsymmetricReward(Transform):
         normalize_returns: Default False.
         gamma: discount of the running return. Default 0.99.
         eps: Default 1e-8.
-        return_start: the running return before the first step, ``"zero"`` (default) or ``"first_reward"``
-            (the reference's; :class:`~edail_trl.rewards.DiscountedReturnNormalizer`).
+        return_start: where the running return starts, ``"first_reward"`` (default, the reference's: its first
+            value is ``(1 + gamma) r_0``) or ``"zero"`` (the recipes' ``--reward-norm-start`` default;
+            :class:`~edail_trl.rewards.DiscountedReturnNormalizer`).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -106,7 +107,8 @@ class AsymmetricReward(Transform):
         discriminator: TensorDictModuleBase | None = None,
         logit_key: NestedKey = "disc_logit", reward_key: NestedKey = ("next", "reward"),
         env_reward_key: NestedKey | None = ("next", "env_reward"), done_key: NestedKey = ("next", "done"),
-        normalize_returns: bool = False, gamma: float = 0.99, eps: float = 1e-8, return_start: str = "zero",
+        normalize_returns: bool = False, gamma: float = 0.99, eps: float = 1e-8,
+        return_start: str = "first_reward",
     ) -> None:
         if isinstance(reward_map, str):
             if reward_map != "asymmetric" and reward_map not in REWARD_MAPS:
