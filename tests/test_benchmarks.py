@@ -53,6 +53,14 @@ def test_memory_runs_on_a_tiny_budget(tmp_path: Path) -> None:
     assert out["buffer_size_max"] <= out["explore_capacity"]
 
 
+def test_score_matching_benchmark_runs_on_a_tiny_grid(tmp_path: Path) -> None:
+    path = tmp_path / "s.json"
+    _run(["benchmarks/score_matching.py", "--states", "8", "--grid", "5", "--pass-rows", "16", "4", "--repeats", "2",
+          "--json", str(path)])
+    out = json.loads(path.read_text())
+    assert set(out["seconds"]) == {"16", "4"} and all(len(v["all"]) == 2 for v in out["seconds"].values())
+
+
 def test_projection_model() -> None:
     assert throughput.projected_seconds("sync", 3.0, []) == 3.0
     assert throughput.projected_seconds("multisync", 1.0, [2.0, 2.0]) == 3.0  # parallel collection, then update

@@ -37,9 +37,11 @@ def test_the_grid_is_the_authors_arange() -> None:
 
 def test_two_identical_models_give_zero_reward_because_they_share_every_draw() -> None:
     torch.manual_seed(0)
-    scorer = ScoreMatchingScorer(3, hidden=8, num_timesteps=100, grid=10, chunk=3)
+    scorer = ScoreMatchingScorer(3, hidden=8, num_timesteps=100, grid=10, pass_rows=4)
     scorer.learner.load_state_dict(scorer.expert.state_dict())
-    assert torch.equal(scorer(torch.randn(5, 3)), torch.zeros(5, 1))
+    assert torch.equal(scorer(torch.randn(5, 3)), torch.zeros(5, 1))  # blocks of 4 states and of 1
+    with pytest.raises(ValueError, match="pass_rows must be >= 1, got 0"):
+        ScoreMatchingScorer(3, pass_rows=0)
 
 
 def test_every_state_meets_every_grid_timestep() -> None:
@@ -50,16 +52,21 @@ def test_every_state_meets_every_grid_timestep() -> None:
             self.seen.append(t.clone())
             return torch.zeros_like(x_t)
 
-    scorer = ScoreMatchingScorer(2, hidden=4, num_timesteps=60, grid=6, chunk=4)
+    scorer = ScoreMatchingScorer(2, hidden=4, num_timesteps=60, grid=6, pass_rows=12)
     scorer.learner = scorer.expert = Record()
     scorer(torch.zeros(3, 2))
     per_state = torch.cat(Record.seen[::2]).reshape(-1)  # learner calls; chunk-major, 3 states per timestep
     assert per_state.tolist() == [t for t in range(0, 60, 10) for _ in range(3)]
+    assert [t.numel() for t in Record.seen[::2]] == [12, 6]  # 4 timesteps x 3 states, then the last 2 timesteps
+    Record.seen.clear()
+    scorer.pass_rows = 2  # fewer rows than states: blocks of 2 states, one timestep a pass
+    scorer(torch.zeros(3, 2))
+    assert [t.numel() for t in Record.seen[::2]] == [2] * 6 + [1] * 6
 
 
 def test_the_error_of_a_zero_predictor_is_the_mean_squared_noise() -> None:
     torch.manual_seed(1)
-    scorer = ScoreMatchingScorer(4, hidden=4, num_timesteps=10, grid=10, chunk=10)
+    scorer = ScoreMatchingScorer(4, hidden=4, num_timesteps=10, grid=10, pass_rows=20)
     class Zero(torch.nn.Module):
         def forward(self, x_t, t):
             return torch.zeros_like(x_t)

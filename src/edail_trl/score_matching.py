@@ -68,12 +68,18 @@ class ScoreMatchingScorer(nn.Module):
         num_timesteps: T of the linear β schedule (1e-4 to 0.02; the authors': 5000).
         grid: K timesteps of the reward's grid (the authors': 500).
         capacity: states the learner model is trained from (the authors': 200,000).
-        chunk: grid timesteps evaluated per forward pass (bounds memory, not the result).
+        pass_rows: (state, timestep) rows per forward pass, at most (one state's whole grid at the least):
+            small enough that a pass's activations stay in the CPU's cache. 2,048 rows of the 256-wide models
+            (2 MB of activations) compute the Maze2D reward of 4,096 states 3.4x faster than passes of 102,400
+            rows (benchmarks/score_matching.py). It bounds memory and time, not the distribution of the result.
     """
 
     def __init__(self, data_dim: int, *, hidden: int = 256, depth: int = 1, time_dim: int = 16,
-                 num_timesteps: int = 5000, grid: int = 500, capacity: int = 200_000, chunk: int = 25) -> None:
+                 num_timesteps: int = 5000, grid: int = 500, capacity: int = 200_000,
+                 pass_rows: int = 2048) -> None:
         super().__init__()
+        if pass_rows < 1:
+            raise ValueError(f"pass_rows must be >= 1, got {pass_rows}.")
         make = lambda: UnconditionalDenoiser(data_dim, hidden=hidden, depth=depth, time_dim=time_dim,  # noqa: E731
                                              activation=nn.LeakyReLU)
         self.expert, self.learner = make(), make()
@@ -82,7 +88,7 @@ class ScoreMatchingScorer(nn.Module):
         self.register_buffer("loc", torch.zeros(data_dim))
         self.register_buffer("scale", torch.ones(data_dim))
         self.register_buffer("expert_trained", torch.tensor(False))
-        self.chunk = chunk
+        self.pass_rows = pass_rows
         self.memory = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device="auto"))  # the states' device
 
     def fit_standardisation(self, states: torch.Tensor, eps: float = 1e-6) -> None:
@@ -95,9 +101,16 @@ class ScoreMatchingScorer(nn.Module):
 
     def errors(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(learner, expert)`` denoising errors ``[B, 1]`` of standardised states ``x0`` ``[B, d]``, each the
-        mean over every grid timestep with one fresh ``ε`` per (state, t) shared by the two models."""
+        mean over every grid timestep with one fresh ``ε`` per (state, t) shared by the two models. States go
+        through in blocks, each block's grid in chunks, so that no pass has more than ``pass_rows`` rows."""
+        block = min(x0.shape[0], self.pass_rows)
+        chunk = max(1, self.pass_rows // block)
+        parts = [self._block_errors(states, chunk) for states in x0.split(block)]
+        return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
+    def _block_errors(self, x0: torch.Tensor, chunk: int) -> tuple[torch.Tensor, torch.Tensor]:
         learner, expert = torch.zeros(x0.shape[0], 1, device=x0.device), torch.zeros(x0.shape[0], 1, device=x0.device)
-        for ts in self.grid.split(self.chunk):
+        for ts in self.grid.split(chunk):
             t = ts.repeat_interleave(x0.shape[0])  # chunk-major, like x below: every state meets every t
             x = x0.repeat(ts.numel(), 1)
             noise = torch.randn_like(x)
