@@ -12,9 +12,8 @@ from tensordict import TensorDictBase
 
 from edail_trl.bc import BCLoss, demo_observation_norm
 from edail_trl.envs import make_env
-from edail_trl.policies import make_actor_critic
 
-from .build import EVAL_SEED_OFFSET, task_env_options
+from .build import ACT, EVAL_SEED_OFFSET, OBS, build_actor_critic, task_env_options
 from .config import Config
 from .devices import acting_policy, learner_device
 from .evaluation import evaluate
@@ -30,10 +29,7 @@ def train_bc(cfg: Config, run_dir: Path, expert: TensorDictBase) -> dict[str, fl
     eval_env = make_env(cfg.task, num_envs=cfg.run.eval_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
                         init_noise=cfg.env.init_noise, **task_env_options(cfg))
     eval_env = eval_env.append_transform(norm.clone()) if hasattr(eval_env, "append_transform") else eval_env
-    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-    actor, _ = make_actor_critic(obs_dim, act_dim, hidden=cfg.ppo.hidden, log_std_init=cfg.ppo.log_std_init,
-                                 action_spec=eval_env.action_spec)
-    actor = actor.to(device)
+    actor, _ = build_actor_critic(cfg, data[OBS].shape[-1], data[ACT].shape[-1], eval_env.action_spec, device)
     loss_fn = BCLoss(actor, loss_type=cfg.bc.loss)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.bc.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, cfg.bc.steps)
