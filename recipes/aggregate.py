@@ -239,9 +239,11 @@ def task_value(text: str) -> tuple[str, float]:
     """
     task, sep, value = text.partition("=")
     try:
-        return task, float(value) if sep and task else float("x")
+        if task and sep:
+            return task, float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected TASK=VALUE (e.g. maze2d=0.8312), got {text!r}") from None
+        pass
+    raise argparse.ArgumentTypeError(f"expected TASK=VALUE (e.g. maze2d=0.8312), got {text!r}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -5,8 +5,8 @@
 
 An imitation run can only be as fast as its learner. This probe trains the recipe's actor, critic and
 ``PPOUpdater`` (what the task's recipe command runs, its default ``PRESET`` included, and every recipe flag:
-``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success`` and its ``--bootstrap-success-until``, ...) on the same training envs, normaliser
-and collector, but with no discriminator: ``("next", "reward")`` is
+``--preset``, ``--seed``, ``--ppo-lr``, ``--bootstrap-success`` and its ``--bootstrap-success-until``, ...) on
+the same training envs, normaliser and collector, but with no discriminator: ``("next", "reward")`` is
 
 * ``success``: 1 on the step that reaches the goal, else 0 (a sparse oracle of the tasks that end at success);
 * ``dense``: the env's own reward (FetchPush: −‖object − goal‖, DRAIL's default);

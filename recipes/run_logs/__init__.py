@@ -6,6 +6,6 @@ from .reference import from_reference_rows, is_reference_row, with_success_last_
 from .rows import (RETURN_TASKS, group_name, metrics_file, read_curve, read_rows, run_name, task_metric,
                    window_means)
 
-__all__ = ["RETURN_TASKS", "aggregate", "draw", "draw_reference", "from_reference_rows", "group_name", "is_reference_row",
-           "metrics_file", "read_curve", "read_rows", "run_name", "save_figure", "task_metric", "window_means",
+__all__ = ["RETURN_TASKS", "aggregate", "draw", "draw_reference", "from_reference_rows", "group_name",
+           "is_reference_row", "metrics_file", "read_curve", "read_rows", "run_name", "save_figure", "task_metric", "window_means",
            "with_success_last_episodes"]
