@@ -14,13 +14,13 @@ from edail_trl import denormalize_observation
 from edail_trl.exploration import ExploratorySplit
 
 
-def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase,
-                       key: str = "observation") -> dict[str, float]:
+def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, key: str = "observation",
+                       mask_key: str = "exploratory") -> dict[str, float]:
     """How far this batch's exploratory pairs lie from the expert data, in normalised units.
 
-    ``disc/exploratory_obs_absmax``: the mean, over the pairs the split selected in this batch, of the pair's
-    largest ``|normalised feature|`` of ``key`` (NaN when none was selected); ``disc/expert_obs_absmax``: the
-    same for the expert set, which comes normalised with the same statistics (the iteration's expert batch). A
+    ``disc/exploratory_obs_absmax``: the mean, over the pairs the split selected in this batch (``mask_key``),
+    of the pair's largest ``|normalised feature|`` of ``key`` (NaN when none was selected);
+    ``disc/expert_obs_absmax``: the same for the expert set, which comes normalised with the same statistics (the iteration's expert batch). A
     gap of an order of magnitude means D admits pairs far outside the data it was trained on, where its score
     is an extrapolation: on FetchPush 1 % that was the block knocked off the table
     (docs/experiments/exploratory-buffer-fallen-blocks.md).
@@ -32,7 +32,7 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase,
         >>> {k: round(v, 2) for k, v in exploratory_extent(batch, expert).items()}
         {'disc/exploratory_obs_absmax': 5.0, 'disc/expert_obs_absmax': 1.25}
     """
-    selected = batch["exploratory"].reshape(-1)
+    selected = batch[mask_key].reshape(-1)
     absmax = lambda obs: obs.reshape(-1, obs.shape[-1]).abs().amax(-1)  # noqa: E731
     return {"disc/exploratory_obs_absmax": absmax(batch[key])[selected].mean().item(),
             "disc/expert_obs_absmax": absmax(expert[key]).mean().item()}
@@ -69,7 +69,7 @@ class GatedSplit:
             batch.set(self.split.admit_key, self.admissible(denormalize_observation(batch.select(key), vecnorm)[key]))
         self.split(batch)
         metrics = {"disc/exploratory_fraction": batch[self.split.mask_key].float().mean().item(),
-                   **exploratory_extent(batch, expert, key)}
+                   **exploratory_extent(batch, expert, key, self.split.mask_key)}
         if self.admissible is not None:
             metrics["disc/inadmissible_fraction"] = 1.0 - batch[self.split.admit_key].float().mean().item()
         return metrics
