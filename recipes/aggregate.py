@@ -13,7 +13,8 @@ budget the last evaluation at or before it. A run counts at a budget only once i
 a run whose evaluations are all at frame 0 (BC: no env interaction) counts everywhere. One PNG per (task,
 fraction) goes next to the markdown file (``--figures``), with BC drawn as a horizontal line as in the paper,
 and with ``--reference TASK=VALUE`` a dashed line at the paper's number for that task (in the metric's units:
-a success rate as a fraction).
+a success rate as a fraction). ``--finished-only`` leaves out the runs still going, so a live grid's folder
+gives the finished runs' table and curves.
 """
 from __future__ import annotations
 
@@ -206,14 +207,15 @@ def plot_task(runs: list[RunData], metric: str, out: Path, title: str, reference
 
 def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | None = None,
         group_by: tuple[str, ...] = DEFAULT_GROUP_BY, plots: bool = True,
-        references: dict[str, float] | None = None) -> list[dict]:
+        references: dict[str, float] | None = None, finished_only: bool = False) -> list[dict]:
     """Aggregate ``roots`` into the markdown file ``out`` and the PNGs (``references``: ``{task: the paper's
-    number}``, drawn dashed); returns the table rows."""
-    runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None]
+    number}``, drawn dashed; ``finished_only``: leave out the runs still going, whose shorter curves would cut
+    their method's mean curve short); returns the table rows."""
+    runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None and (r.finished or not finished_only)]
     if not runs:
         missing = [str(r) for r in roots if not Path(r).exists()]
         raise InputError(f"no run directory {', '.join(missing)}" if missing else
-                         f"no run with evaluations under {', '.join(map(str, roots))}")
+                         f"no {'finished ' * finished_only}run with evaluations under {', '.join(map(str, roots))}")
     rows = summarize(runs, budgets, group_by)
     figures = []
     if plots:
@@ -256,9 +258,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--reference", nargs="*", type=task_value, default=[], metavar="TASK=VALUE",
                         help="the paper's number for a task, drawn dashed (success as a fraction: maze2d=0.8312)")
+    parser.add_argument("--finished-only", action="store_true",
+                        help="leave out runs that have not reached their end (a live grid's folder)")
     args = parser.parse_args(argv)
     rows = run(args.roots, args.out, args.budgets, args.figures, tuple(args.group_by), not args.no_plots,
-               dict(args.reference))
+               dict(args.reference), args.finished_only)
     print(f"wrote {args.out} ({len(rows)} groups)")
 
 

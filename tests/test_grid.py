@@ -471,6 +471,10 @@ def test_aggregation_reads_committed_logs_and_draws_the_paper_number(tmp_path, c
     assert "| maze2d | edail | 1% | 2 (1 finished) | 70.0 ± 10.0 |" in text
     assert "| maze2d | bc | 1% | 1 | 40.0 ± 0.0 |" in text
     assert (tmp_path / "figures" / "curves_maze2d_0.01.png").stat().st_size > 1000
+    aggregate.main([str(root), "--out", str(out), "--budgets", "--no-plots", "--finished-only"])
+    assert "| maze2d | edail | 1% | 1 | 80.0 ± 0.0 |" in out.read_text()  # seed 1 stopped at 200 of 300 frames
+    with pytest.raises(InputError, match="no finished run with evaluations under"):
+        aggregate.run([root / "edail_maze2d_0.01_s1"], out, budgets=[], plots=False, finished_only=True)
     with pytest.raises(SystemExit):
         aggregate.main([str(root), "--out", str(out), "--reference", "maze2d"])
     assert "expected TASK=VALUE (e.g. maze2d=0.8312), got 'maze2d'" in capsys.readouterr().err
