@@ -74,6 +74,20 @@ def test_success_bar_takes_the_stricter_reference() -> None:
     assert success_bar(0.8, [0.4, 0.5, 0.6]) == pytest.approx(0.375)  # BC's share binds: 0.375 > 0.2
 
 
+def test_committed_logs_give_the_documented_scores() -> None:
+    """The learning guard's table in docs/experiments (and SMILING's row beside it) follows from the committed
+    logs by ``late_success``: each run's score, then mean ± sample std over the seeds."""
+    import gzip
+    import json
+
+    documented = {"edail": (42.7, 3.5), "frozen_d": (4.2, 1.0), "bc": (42.9, 3.7), "smiling": (54.0, 15.3)}
+    root = Path(__file__).resolve().parents[1] / "docs/results/learning_guard"
+    for variant, (mean, std) in documented.items():
+        scores = [100 * late_success([json.loads(line) for line in gzip.open(
+            root / f"maze2d_{variant}_s{seed}" / "metrics.jsonl.gz", "rt")]) for seed in SEEDS]
+        assert (round(statistics.fmean(scores), 1), round(statistics.stdev(scores), 1)) == (mean, std), variant
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(5400)
 def test_maze2d_edail_clears_the_bar_and_a_frozen_discriminator_does_not(tmp_path: Path) -> None:
