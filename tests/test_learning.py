@@ -77,14 +77,12 @@ def test_success_bar_takes_the_stricter_reference() -> None:
 def test_committed_logs_give_the_documented_scores() -> None:
     """The learning guard's table in docs/experiments (and SMILING's row beside it) follows from the committed
     logs by ``late_success``: each run's score, then mean ± sample std over the seeds."""
-    import gzip
-    import json
+    from run_logs import read_rows
 
     documented = {"edail": (42.7, 3.5), "frozen_d": (4.2, 1.0), "bc": (42.9, 3.7), "smiling": (54.0, 15.3)}
     root = Path(__file__).resolve().parents[1] / "docs/results/learning_guard"
     for variant, (mean, std) in documented.items():
-        scores = [100 * late_success([json.loads(line) for line in gzip.open(
-            root / f"maze2d_{variant}_s{seed}" / "metrics.jsonl.gz", "rt")]) for seed in SEEDS]
+        scores = [100 * late_success(read_rows(root / f"maze2d_{variant}_s{seed}")) for seed in SEEDS]
         assert (round(statistics.fmean(scores), 1), round(statistics.stdev(scores), 1)) == (mean, std), variant
 
 
