@@ -15,6 +15,11 @@ fraction) goes next to the markdown file (``--figures``), with BC drawn as a hor
 and with ``--reference TASK=VALUE`` a dashed line at the paper's number for that task (in the metric's units:
 a success rate as a fraction). ``--finished-only`` leaves out the runs still going, so a live grid's folder
 gives the finished runs' table and curves.
+
+A run's own evaluations are short (20 episodes by default). ``--final-episodes N`` adds each group's score of
+the final policies on N episodes, and a table of it per seed: a run's score is its ``final_eval_<N>.json``
+(``python recipes/evaluate.py <run>/final.pt --episodes N --save``), or, for a finished run that evaluates itself
+on N episodes (BC, once at its end), its last evaluation; a run with neither is left out of that column.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from run_logs import aggregate, draw_reference, read_curve, read_rows, save_figure, task_metric
+from run_logs import aggregate, draw_reference, evaluation_file, read_curve, read_rows, save_figure, task_metric
 
 from edail_trl.errors import InputError, run_command
 
@@ -42,6 +47,7 @@ class RunData:
     values: np.ndarray
     last_frames: int  # of any row: how far the run got
     finished: bool
+    scored: float | None = None  # the final policy on ``--final-episodes`` episodes (:func:`final_score`)
 
     @property
     def offline(self) -> bool:
@@ -57,8 +63,9 @@ def find_runs(roots: list[Path]) -> list[Path]:
     return sorted(p for p in found if (p / "config.json").is_file())
 
 
-def load_run(path: Path, metric: str | None = None) -> RunData | None:
-    """The evaluations of ``metric`` (default: the task's) in one run, or None if it has none yet."""
+def load_run(path: Path, metric: str | None = None, final_episodes: int | None = None) -> RunData | None:
+    """The evaluations of ``metric`` (default: the task's) in one run, or None if it has none yet; with
+    ``final_episodes``, also its :func:`final_score` on that many episodes."""
     try:
         config = json.loads((path / "config.json").read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -70,7 +77,25 @@ def load_run(path: Path, metric: str | None = None) -> RunData | None:
         frames, values = read_curve(path, metric)
     except ValueError:  # no evaluation logged yet
         return None
-    return RunData(path, config, frames, values, last, (path / "final.pt").exists() or logged_to_end(config, rows))
+    finished = (path / "final.pt").exists() or logged_to_end(config, rows)
+    scored = None if final_episodes is None else final_score(path, config, values, metric, final_episodes, finished)
+    return RunData(path, config, frames, values, last, finished, scored)
+
+
+def final_score(path: Path, config: dict, values: np.ndarray, metric: str, episodes: int,
+                finished: bool) -> float | None:
+    """The final policy's ``metric`` on ``episodes`` episodes: from ``final_eval_<episodes>.json`` beside the
+    run's ``final.pt`` (``evaluate.py --save``), else the run's own last evaluation (``values``) if the run is
+    finished and its evaluations have that many episodes (BC: one, at its end), else None."""
+    file = evaluation_file(path / "final.pt", episodes)
+    if file.is_file():
+        try:
+            return float(json.loads(file.read_text())[metric.removeprefix("eval/")])
+        except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as error:
+            raise InputError(f"{file}: not an evaluation from recipes/evaluate.py ({type(error).__name__})") from None
+    if finished and len(values) and config.get("eval_episodes") == episodes:
+        return float(values[-1])
+    return None
 
 
 def logged_to_end(config: dict, rows: list[dict]) -> bool:
@@ -116,7 +141,8 @@ def group_runs(runs: list[RunData], group_by: tuple[str, ...] = DEFAULT_GROUP_BY
 
 def summarize(runs: list[RunData], budgets: list[float], group_by: tuple[str, ...] = DEFAULT_GROUP_BY) -> list[dict]:
     """One row per group: the key, seeds, finished seeds, and ``(mean, std, n)`` (or None) for
-    ``"final"`` and each budget; values in the metric's units (success rate as a fraction)."""
+    ``"final"``, each budget and ``"scored"`` (the runs' :func:`final_score`, each also under ``"scores"``, by
+    seed); values in the metric's units (success rate as a fraction)."""
     rows = []
     for key, members in group_runs(runs, group_by).items():
         row = dict(zip(group_by, key), seeds=len(members), finished=sum(r.finished for r in members),
@@ -124,6 +150,8 @@ def summarize(runs: list[RunData], budgets: list[float], group_by: tuple[str, ..
         for label, budget in [("final", None), *((b, b) for b in budgets)]:
             vals = [v for v in (value_at(r, budget) for r in members) if v is not None]
             row[label] = (*mean_std(vals), len(vals)) if vals else None
+        row["scores"] = {r.config.get("seed"): r.scored for r in members if r.scored is not None}
+        row["scored"] = (*mean_std(list(row["scores"].values())), len(row["scores"])) if row["scores"] else None
         rows.append(row)
     return rows
 
@@ -146,29 +174,49 @@ def fmt_cell(stat: tuple[float, float, int] | None, metric: str, seeds: int) -> 
 
 
 def markdown(rows: list[dict], budgets: list[float], group_by: tuple[str, ...] = DEFAULT_GROUP_BY,
-             figures: list[Path] | None = None, base: Path | None = None) -> str:
-    """The results table (one per metric kind) and links to the figures."""
+             figures: list[Path] | None = None, base: Path | None = None, final_episodes: int | None = None) -> str:
+    """The results table (one per metric kind), with ``final_episodes`` the final policies' scores (a column,
+    and a table per seed), and links to the figures."""
     lines = ["<!-- generated by recipes/aggregate.py; edit the runs, not this file -->", ""]
     for metric, title in (("eval/success_rate", "Success rate (%)"), ("eval/return", "Return")):
         sub = [r for r in rows if r["metric"] == metric]
         if not sub:
             continue
-        head = [k.replace("demo_fraction", "demos") for k in group_by] + ["seeds", "final"]
+        keys = [k.replace("demo_fraction", "demos") for k in group_by]
+        head = keys + ["seeds", "final"] + [f"final, {final_episodes} episodes"] * (final_episodes is not None)
         head += [f"@{fmt_frames(b)}" for b in budgets]
         lines += [f"### {title}: mean ± std over seeds", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in sub:
             seeds = f"{r['seeds']}" + ("" if r["finished"] == r["seeds"] else f" ({r['finished']} finished)")
             cells = [_key_cell(k, r[k]) for k in group_by] + [seeds, fmt_cell(r["final"], metric, r["seeds"])]
+            cells += [fmt_cell(r["scored"], metric, r["seeds"])] * (final_episodes is not None)
             cells += [fmt_cell(r[b], metric, r["seeds"]) for b in budgets]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        if final_episodes is not None:
+            lines += per_seed_table(sub, group_by, metric, f"{title}: the final policy on {final_episodes} episodes")
     lines.append("final: last evaluation of each run; @N: last evaluation at or before N env frames "
                  "(runs that have not reached N are left out; BC uses no env frames and counts everywhere).")
     for fig in figures or []:
         rel = fig.relative_to(base) if base is not None and fig.is_relative_to(base) else fig
         lines += ["", f"![{fig.stem}]({rel.as_posix()})"]
     return "\n".join(lines) + "\n"
+
+
+def per_seed_table(rows: list[dict], group_by: tuple[str, ...], metric: str, title: str) -> list[str]:
+    """Markdown lines of one metric's :func:`final_score` per seed (a column per seed that any group has) and
+    their mean ± std."""
+    seeds = sorted({seed for r in rows for seed in r["scores"]}, key=str)
+    scale = 100.0 if metric == "eval/success_rate" else 1.0
+    head = [k.replace("demo_fraction", "demos") for k in group_by] + [f"seed {s}" for s in seeds] + ["mean ± std"]
+    lines = [f"### {title}, per seed", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [_key_cell(k, r[k]) for k in group_by]
+        cells += [f"{r['scores'][s] * scale:.1f}" if s in r["scores"] else "—" for s in seeds]
+        cells.append(fmt_cell(r["scored"], metric, len(r["scores"])))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _key_cell(key: str, value) -> str:
@@ -207,11 +255,16 @@ def plot_task(runs: list[RunData], metric: str, out: Path, title: str, reference
 
 def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | None = None,
         group_by: tuple[str, ...] = DEFAULT_GROUP_BY, plots: bool = True,
-        references: dict[str, float] | None = None, finished_only: bool = False) -> list[dict]:
+        references: dict[str, float] | None = None, finished_only: bool = False,
+        final_episodes: int | None = None) -> list[dict]:
     """Aggregate ``roots`` into the markdown file ``out`` and the PNGs (``references``: ``{task: the paper's
     number}``, drawn dashed; ``finished_only``: leave out the runs still going, whose shorter curves would cut
-    their method's mean curve short); returns the table rows."""
-    runs = [r for r in (load_run(p) for p in find_runs(roots)) if r is not None and (r.finished or not finished_only)]
+    their method's mean curve short; ``final_episodes``: add the final policies' scores on that many episodes,
+    :func:`final_score`); returns the table rows."""
+    if final_episodes is not None and final_episodes < 1:
+        raise InputError(f"final_episodes must be >= 1, got {final_episodes}")
+    runs = [r for r in (load_run(p, final_episodes=final_episodes) for p in find_runs(roots))
+            if r is not None and (r.finished or not finished_only)]
     if not runs:
         missing = [str(r) for r in roots if not Path(r).exists()]
         raise InputError(f"no run directory {', '.join(missing)}" if missing else
@@ -229,7 +282,7 @@ def run(roots: list[Path], out: Path, budgets: list[float], figures_dir: Path | 
                       (references or {}).get(task))
             figures.append(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(markdown(rows, budgets, group_by, figures, out.parent))
+    out.write_text(markdown(rows, budgets, group_by, figures, out.parent, final_episodes))
     return rows
 
 
@@ -260,9 +313,11 @@ def main(argv: list[str] | None = None) -> None:
                         help="the paper's number for a task, drawn dashed (success as a fraction: maze2d=0.8312)")
     parser.add_argument("--finished-only", action="store_true",
                         help="leave out runs that have not reached their end (a live grid's folder)")
+    parser.add_argument("--final-episodes", type=int, default=None, metavar="N",
+                        help="add the final policies' scores on N episodes (final_eval_<N>.json, evaluate.py --save)")
     args = parser.parse_args(argv)
     rows = run(args.roots, args.out, args.budgets, args.figures, tuple(args.group_by), not args.no_plots,
-               dict(args.reference), args.finished_only)
+               dict(args.reference), args.finished_only, args.final_episodes)
     print(f"wrote {args.out} ({len(rows)} groups)")
 
 

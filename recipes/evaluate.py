@@ -9,7 +9,9 @@ The run's policy acts in ``--episodes`` fresh evaluation envs of its task (the t
 periodic evaluations do (``edail_common.evaluation.evaluate``: the first episode of each env, stochastic
 actions unless ``--deterministic``). It prints one JSON line: ``success_rate`` with its binomial standard
 error, ``return``, ``episode_length``, and the episodes and seed used. A run's own evaluations have 20
-episodes (a standard error of up to 11 points); 200 bring it to 3.5.
+episodes (a standard error of up to 11 points); 200 bring it to 3.5. ``--save`` also writes each checkpoint's
+line to a JSON file beside it (``final.pt`` on 200 episodes: ``final_eval_200.json``), which
+``recipes/aggregate.py --final-episodes 200`` puts in its tables.
 
 Given several checkpoints (e.g. the ``checkpoint_<frames>.pt`` that ``--keep-checkpoints true`` keeps), it
 prints one line per checkpoint and then their summary: the mean success rate, its spread between checkpoints
@@ -36,6 +38,7 @@ from edail_common.build import arm_joint_options
 from edail_common.evaluation import evaluate
 from edail_common.restore import frozen_policy_env
 from edail_common.run_io import load_checkpoint
+from run_logs import evaluation_file
 
 from edail_trl import load_policy
 from edail_trl.envs import make_env
@@ -125,13 +128,19 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                    help="use this checkpoint's observation statistics instead of the evaluated one's")
     p.add_argument("--action-std-from", type=Path, default=None,
                    help="use this checkpoint's action std (log-std) instead of the evaluated one's")
+    p.add_argument("--save", action="store_true",
+                   help="also write each checkpoint's line to <checkpoint>_eval_<episodes>.json beside it")
     args = p.parse_args(argv)
+    if args.save and (args.normaliser_from or args.action_std_from):  # the file must hold the checkpoint's own score
+        p.error("--save keeps a checkpoint's own evaluation: not with --normaliser-from or --action-std-from")
     torch.set_num_threads(1)
     results = []
     for path in args.checkpoints:
         result = evaluate_checkpoint(path, args.episodes, deterministic=args.deterministic, seed=args.seed,
                                      normaliser_from=args.normaliser_from, action_std_from=args.action_std_from)
         line = {k: round(v, 4) for k, v in result.items()}
+        if args.save:
+            evaluation_file(path, args.episodes, args.deterministic).write_text(json.dumps(line) + "\n")
         print(json.dumps(line if len(args.checkpoints) == 1 else {"checkpoint": str(path), **line}), flush=True)
         results.append(result)
     if len(results) == 1:

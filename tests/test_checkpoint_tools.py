@@ -91,6 +91,23 @@ def test_evaluate_main_on_several_checkpoints_prints_each_then_their_summary(
     assert "checkpoint" not in json.loads(capsys.readouterr().out)
 
 
+def test_evaluate_save_writes_each_line_beside_its_checkpoint(
+        final_checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+    import shutil
+
+    copy = tmp_path / "final.pt"
+    shutil.copy(final_checkpoint, copy)
+    evaluate_main([str(copy), "--episodes", "2", "--seed", "4", "--save"])
+    printed = json.loads(capsys.readouterr().out)
+    assert json.loads((tmp_path / "final_eval_2.json").read_text()) == printed
+    evaluate_main([str(copy), "--episodes", "2", "--seed", "4", "--deterministic", "--save"])
+    assert json.loads((tmp_path / "final_eval_2_deterministic.json").read_text())["deterministic"] == 1.0
+    with pytest.raises(SystemExit):
+        evaluate_main([str(copy), "--episodes", "2", "--save", "--normaliser-from", str(copy)])
+    assert "--save keeps a checkpoint's own evaluation" in capsys.readouterr().err
+
+
 def test_evaluate_module_doctests() -> None:
     import doctest
 

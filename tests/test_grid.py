@@ -593,6 +593,53 @@ def test_compare_logs_docstring_example_runs():
     assert result.attempted > 0 and result.failed == 0
 
 
+def test_final_episodes_scores_from_saved_evaluations_or_a_long_own_evaluation(synthetic_runs, tmp_path):
+    """``--final-episodes N``: a run's ``final_eval_<N>.json`` (``evaluate.py --save``) scores it; a finished run
+    evaluated on N episodes (BC) scores by its last evaluation; any other run is left out of that column."""
+    for seed, rate in ((0, 0.55), (1, 0.75)):  # edail seed 2 has no saved evaluation
+        (synthetic_runs / f"edail_maze2d_0.01_s{seed}" / "final_eval_200.json").write_text(
+            json.dumps({"success_rate": rate, "return": rate, "episodes": 200.0}))
+    for seed in (0, 1):
+        config = synthetic_runs / f"bc_maze2d_0.01_s{seed}" / "config.json"
+        config.write_text(json.dumps({**json.loads(config.read_text()), "eval_episodes": 200 if seed else 20}))
+    (synthetic_runs / "edail_hopper_0.01_s0" / "final_eval_200.json").write_text(
+        json.dumps({"success_rate": 0.0, "return": 2100.0}))
+    out = tmp_path / "r.md"
+    rows = aggregate.run([synthetic_runs], out, budgets=[], plots=False, final_episodes=200)
+    by = {(r["task"], r["method"]): r for r in rows}
+    assert by["maze2d", "edail"]["scores"] == {0: 0.55, 1: 0.75}
+    approx(by["maze2d", "edail"]["scored"], 0.65, 0.1, 2)
+    assert by["maze2d", "bc"]["scores"] == {1: 0.8}  # seed 0 evaluated itself on 20 episodes only
+    assert by["maze2d", "gail"]["scored"] is None and by["hopper", "edail"]["scores"] == {0: 2100.0}
+    text = out.read_text()
+    assert "| task | method | demos | seeds | final | final, 200 episodes |" in text
+    assert "| maze2d | edail | 1% | 3 | 70.0 ± 16.3 | 65.0 ± 10.0 (n=2) |" in text
+    assert "| task | method | demos | seed 0 | seed 1 | mean ± std |" in text  # a column for each seed scored
+    assert "| maze2d | edail | 1% | 55.0 | 75.0 | 65.0 ± 10.0 |" in text and "| maze2d | gail | 1% | — | — | — |" in text
+    assert "| hopper | edail | 1% | 2100.0 | 2100.0 ± 0.0 |" in text
+    (synthetic_runs / "edail_maze2d_0.01_s0" / "final_eval_200.json").write_text("{not json")
+    with pytest.raises(InputError, match="final_eval_200.json: not an evaluation from recipes/evaluate.py"):
+        aggregate.run([synthetic_runs], out, budgets=[], plots=False, final_episodes=200)
+    with pytest.raises(InputError, match="final_episodes must be >= 1, got 0"):
+        aggregate.run([synthetic_runs], out, budgets=[], plots=False, final_episodes=0)
+
+
+def test_committed_paper_budget_evaluations_give_the_documented_maze2d_table(tmp_path):
+    """The Maze2D table of the README, docs/results.md and its experiment file follows from the committed
+    ``final_eval_200.json`` files (BC: its own 200-episode evaluation) by ``aggregate.py --final-episodes 200``."""
+    runs = sorted((ROOT / "docs/results/paper_budgets").glob("*_maze2d_0.01_s*"))
+    rows = aggregate.run(runs, tmp_path / "r.md", budgets=[], plots=False, final_episodes=200)
+    documents = [(ROOT / name).read_text() for name in
+                 ("README.md", "docs/results.md", "docs/experiments/paper-budgets-maze2d-hopper.md")]
+    for row in rows:
+        assert sorted(row["scores"]) == [0, 1, 2, 3, 4], row["method"]
+        mean, std, _ = row["scored"]
+        cells = " | ".join(f"{row['scores'][seed] * 100:.1f} %" for seed in range(5))
+        cells += f" | **{mean * 100:.1f} ± {std * 100:.1f} %** |"
+        for text in documents:
+            assert cells in text, (row["method"], cells)
+
+
 def test_aggregate_docstring_examples_run():
     import doctest
 

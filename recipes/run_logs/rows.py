@@ -79,6 +79,18 @@ def read_curve(run_dir: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array([r["frames"] for r in rows], float), np.array([r[metric] for r in rows], float)
 
 
+def evaluation_file(checkpoint: Path, episodes: int, deterministic: bool = False) -> Path:
+    """Where ``recipes/evaluate.py --save`` keeps a checkpoint's evaluation on ``episodes`` episodes, beside the
+    checkpoint; ``recipes/aggregate.py --final-episodes`` reads the final checkpoint's from there.
+
+    >>> evaluation_file(Path("runs/r/final.pt"), 200).as_posix()
+    'runs/r/final_eval_200.json'
+    >>> evaluation_file(Path("runs/r/checkpoint.pt"), 50, deterministic=True).name
+    'checkpoint_eval_50_deterministic.json'
+    """
+    return checkpoint.with_name(f"{checkpoint.stem}_eval_{episodes}{'_deterministic' * deterministic}.json")
+
+
 def run_name(path: Path) -> str:
     """The run's name: its directory's, also when ``path`` is the metrics file inside it."""
     return path.parent.name if path.is_file() else path.name
