@@ -615,7 +615,8 @@ def test_final_episodes_scores_from_saved_evaluations_or_a_long_own_evaluation(s
     assert "| task | method | demos | seeds | final | final, 200 episodes |" in text
     assert "| maze2d | edail | 1% | 3 | 70.0 ± 16.3 | 65.0 ± 10.0 (n=2) |" in text
     assert "| task | method | demos | seed 0 | seed 1 | mean ± std |" in text  # a column for each seed scored
-    assert "| maze2d | edail | 1% | 55.0 | 75.0 | 65.0 ± 10.0 |" in text and "| maze2d | gail | 1% | — | — | — |" in text
+    assert "| maze2d | edail | 1% | 55.0 | 75.0 | 65.0 ± 10.0 |" in text
+    assert "| maze2d | gail | 1% | — | — | — |" in text
     assert "| hopper | edail | 1% | 2100.0 | 2100.0 ± 0.0 |" in text
     (synthetic_runs / "edail_maze2d_0.01_s0" / "final_eval_200.json").write_text("{not json")
     with pytest.raises(InputError, match="final_eval_200.json: not an evaluation from recipes/evaluate.py"):

@@ -20,8 +20,8 @@ def exploratory_extent(batch: TensorDictBase, expert: TensorDictBase, key: str =
 
     ``disc/exploratory_obs_absmax``: the mean, over the pairs the split selected in this batch (``mask_key``),
     of the pair's largest ``|normalised feature|`` of ``key`` (NaN when none was selected);
-    ``disc/expert_obs_absmax``: the same for the expert set, which comes normalised with the same statistics (the iteration's expert batch). A
-    gap of an order of magnitude means D admits pairs far outside the data it was trained on, where its score
+    ``disc/expert_obs_absmax``: the same for the expert set, which comes normalised with the same statistics
+    (the iteration's expert batch). A gap of an order of magnitude means D admits pairs far outside the data it was trained on, where its score
     is an extrapolation: on FetchPush 1 % that was the block knocked off the table
     (docs/experiments/exploratory-buffer-fallen-blocks.md).
 
