@@ -625,20 +625,27 @@ def test_final_episodes_scores_from_saved_evaluations_or_a_long_own_evaluation(s
         aggregate.run([synthetic_runs], out, budgets=[], plots=False, final_episodes=0)
 
 
-def test_committed_paper_budget_evaluations_give_the_documented_maze2d_table(tmp_path):
-    """The Maze2D table of the README, docs/results.md and its experiment file follows from the committed
-    ``final_eval_200.json`` files (BC: its own 200-episode evaluation) by ``aggregate.py --final-episodes 200``."""
-    runs = sorted((ROOT / "docs/results/paper_budgets").glob("*_maze2d_0.01_s*"))
-    rows = aggregate.run(runs, tmp_path / "r.md", budgets=[], plots=False, final_episodes=200)
-    documents = [(ROOT / name).read_text() for name in
-                 ("README.md", "docs/results.md", "docs/experiments/paper-budgets-maze2d-hopper.md")]
+PAPER_BUDGET_DOCUMENTS = ("README.md", "docs/results.md", "docs/experiments/paper-budgets-maze2d-hopper.md")
+
+
+@pytest.mark.parametrize("task, episodes", [("maze2d", 200), ("hopper", 50)])
+def test_committed_paper_budget_evaluations_give_the_documented_tables(task, episodes, tmp_path):
+    """Each method's row of the paper-budget tables (README, docs/results.md, the experiment file) follows from
+    the committed ``final_eval_<episodes>.json`` files (BC: its own evaluation on as many episodes) by
+    ``aggregate.py --final-episodes``: the per-seed scores (— for a seed not yet run) and their mean ± std."""
+    runs = sorted((ROOT / "docs/results/paper_budgets").glob(f"*_{task}_0.01_s*"))
+    rows = aggregate.run(runs, tmp_path / "r.md", budgets=[], plots=False, final_episodes=episodes)
+    value = (lambda v: f"{v * 100:.1f}") if task == "maze2d" else (lambda v: f"{v:,.0f}")
+    unit = " %" if task == "maze2d" else ""
+    documents = [(ROOT / name).read_text() for name in PAPER_BUDGET_DOCUMENTS]
+    assert {row["method"] for row in rows} >= {"edail", "bc"}
     for row in rows:
-        assert sorted(row["scores"]) == [0, 1, 2, 3, 4], row["method"]
+        assert row["scores"], row["method"]
         mean, std, _ = row["scored"]
-        cells = " | ".join(f"{row['scores'][seed] * 100:.1f} %" for seed in range(5))
-        cells += f" | **{mean * 100:.1f} ± {std * 100:.1f} %** |"
-        for text in documents:
-            assert cells in text, (row["method"], cells)
+        cells = " | ".join(value(row["scores"][s]) + unit if s in row["scores"] else "—" for s in range(5))
+        cells += f" | **{value(mean)} ± {value(std)}{unit}** |"
+        for name, text in zip(PAPER_BUDGET_DOCUMENTS, documents):
+            assert cells in text, (name, row["method"], cells)
 
 
 def test_aggregate_docstring_examples_run():
