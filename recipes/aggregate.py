@@ -164,12 +164,26 @@ def fmt_frames(n: float) -> str:
     return f"{n:g}"
 
 
+def metric_scale(metric: str) -> float:
+    """The factor from a metric's logged units to the tables' and figures': success rates in %.
+
+    >>> metric_scale("eval/success_rate"), metric_scale("eval/return")
+    (100.0, 1.0)
+    """
+    return 100.0 if metric == "eval/success_rate" else 1.0
+
+
+def key_header(group_by: tuple[str, ...]) -> list[str]:
+    """The tables' column names of the group keys (``demo_fraction`` shown as ``demos``)."""
+    return [k.replace("demo_fraction", "demos") for k in group_by]
+
+
 def fmt_cell(stat: tuple[float, float, int] | None, metric: str, seeds: int) -> str:
     if stat is None:
         return "—"
     mean, std, n = stat
-    scale, digits = (100.0, 1) if metric == "eval/success_rate" else (1.0, 1)
-    cell = f"{mean * scale:.{digits}f} ± {std * scale:.{digits}f}"
+    scale = metric_scale(metric)
+    cell = f"{mean * scale:.1f} ± {std * scale:.1f}"
     return cell + (f" (n={n})" if n != seeds else "")
 
 
@@ -182,8 +196,7 @@ def markdown(rows: list[dict], budgets: list[float], group_by: tuple[str, ...] =
         sub = [r for r in rows if r["metric"] == metric]
         if not sub:
             continue
-        keys = [k.replace("demo_fraction", "demos") for k in group_by]
-        head = keys + ["seeds", "final"] + [f"final, {final_episodes} episodes"] * (final_episodes is not None)
+        head = key_header(group_by) + ["seeds", "final"] + [f"final, {final_episodes} episodes"] * (final_episodes is not None)
         head += [f"@{fmt_frames(b)}" for b in budgets]
         lines += [f"### {title}: mean ± std over seeds", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -208,8 +221,8 @@ def per_seed_table(rows: list[dict], group_by: tuple[str, ...], metric: str, tit
     """Markdown lines of one metric's :func:`final_score` per seed (a column per seed that any group has) and
     their mean ± std."""
     seeds = sorted({seed for r in rows for seed in r["scores"]}, key=str)
-    scale = 100.0 if metric == "eval/success_rate" else 1.0
-    head = [k.replace("demo_fraction", "demos") for k in group_by] + [f"seed {s}" for s in seeds] + ["mean ± std"]
+    scale = metric_scale(metric)
+    head = key_header(group_by) + [f"seed {s}" for s in seeds] + ["mean ± std"]
     lines = [f"### {title}, per seed", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [_key_cell(k, r[k]) for k in group_by]
@@ -237,7 +250,7 @@ def plot_task(runs: list[RunData], metric: str, out: Path, title: str, reference
     by_method: dict[str, list[RunData]] = defaultdict(list)
     for run in runs:
         by_method[run.config["method"]].append(run)
-    scale = 100.0 if metric == "eval/success_rate" else 1.0
+    scale = metric_scale(metric)
     for i, (method, members) in enumerate(sorted(by_method.items())):
         label, color = f"{method} ({len(members)} seed{'s' * (len(members) > 1)})", f"C{i}"  # one colour a method
         if all(r.offline for r in members):
