@@ -315,6 +315,9 @@ def test_action_sensitivity_runs_on_a_checkpoint(final_checkpoint: Path) -> None
     out = action_sensitivity([str(final_checkpoint), "--envs", "2", "--steps", "5", "--draws", "2",
                               "--shifts", "0.5"])
     assert out["pairs"] == 10 and set(out["mean_logit"]) == {"+0", "+0.5"} and out["one_draw_noise"] > 0
+    torch.rand(7)  # whatever the process drew before, the same --seed gives the same pairs and scores
+    assert action_sensitivity([str(final_checkpoint), "--envs", "2", "--steps", "5", "--draws", "2",
+                               "--shifts", "0.5"]) == out
     with pytest.raises(SystemExit, match="--dim must be in \\[0, 3\\), got 3"):
         action_sensitivity([str(final_checkpoint), "--envs", "1", "--steps", "2", "--dim", "3"])
 
@@ -439,6 +442,8 @@ def test_buffer_ablation_copies_start_from_the_checkpoint_and_diverge(buffered_c
     with_buffer, without = trained[1], trained[2]
     assert with_buffer["d_expert"] != without["d_expert"] and with_buffer["d_buffer"] != without["d_buffer"]
     assert trained[0]["d_expert"] == untrained[0]["d_expert"]  # the checkpoint's own D is left as it was
+    # the policy's pairs come from --seed alone, not from what the process drew before
+    assert trained[0]["d_policy_other_on_table"] == untrained[0]["d_policy_other_on_table"]
 
 
 def test_buffer_ablation_rejects_negative_updates(buffered_checkpoint: Path) -> None:

@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    torch.manual_seed(args.seed)  # the policy's action draws: the same pairs for the same --seed
     run = restore_run(args.checkpoint)
     if METHODS[run.cfg.method].discriminator != "diffusion":
         raise SystemExit("probes.action_sensitivity: needs a diffusion-classifier run (drail/edail), "

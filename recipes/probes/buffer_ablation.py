@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.updates < 0:
         raise SystemExit(f"probes.buffer_ablation: --updates must be >= 0, got {args.updates}")
     torch.set_num_threads(1)
+    torch.manual_seed(args.seed)  # the policy's action draws: the same pairs for the same --seed
     run = restore_run(args.checkpoint)
     if run.cfg.task != "fetchpush" or not run.cfg.exploratory:
         raise SystemExit("probes.buffer_ablation: needs an EDAIL FetchPush run (exploratory positives), got "
