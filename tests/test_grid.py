@@ -51,6 +51,7 @@ def test_method_table_forces_the_ablation_values():
     expect = {  # method: (exploratory, bias, negatives, discriminator class)
         "edail": (True, 0.4, "below_tau", DiffusionDiscriminator),
         "drail": (False, 0.0, "all", DiffusionDiscriminator),
+        "drail-positive": (False, 20.0, "all", DiffusionDiscriminator),  # DRAIL code's airl-positive
         "diffail": (False, 0.0, "all", DiffAILDiscriminator),
         "gail": (False, 0.0, "all", MLPLogitDiscriminator),
         "edail-explore-only": (True, 0.0, "below_tau", DiffusionDiscriminator),

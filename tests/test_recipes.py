@@ -387,8 +387,8 @@ def test_explore_admissible_keeps_fallen_blocks_out_of_the_exploratory_set(tmp_p
         build_components(cfg.replace(task="maze2d"), 6, 2, None)
 
 
-@pytest.mark.parametrize("method", ["edail", "drail", "diffail", "gail", "bc", "edail-explore-only",
-                                    "edail-asym-only", "smiling"])
+@pytest.mark.parametrize("method", ["edail", "drail", "drail-positive", "diffail", "gail", "bc",
+                                    "edail-explore-only", "edail-asym-only", "smiling"])
 def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> None:
     cfg = apply_preset(Config.from_flat(task="maze2d", method=method), "smoke").replace(
         output_dir=str(tmp_path), logger="none", progress=False)
@@ -399,6 +399,8 @@ def test_every_method_runs_a_smoke_iteration(tmp_path: Path, method: str) -> Non
     saved = json.loads((run / "config.json").read_text())
     if method in ("drail", "edail-explore-only", "gail", "diffail", "smiling"):
         assert saved["bias"] == 0.0
+    if method == "drail-positive":  # the DRAIL code's airl-positive: log-odds + 20
+        assert saved["bias"] == 20.0
     assert Config.from_saved(saved).exploratory == (method in ("edail", "edail-explore-only"))  # the method's
 
 

@@ -25,7 +25,7 @@ from edail_trl.errors import InputError
 from edail_trl.score_matching import ScoreMatchingScorer
 
 __all__ = ["MethodSpec", "METHODS", "build_discriminator", "check_method_overrides", "method_spec",
-           "GAIL_HIDDEN", "GAIL_DEPTH", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
+           "GAIL_HIDDEN", "GAIL_DEPTH", "AIRL_POSITIVE_SHIFT", "DIFFAIL_HIDDEN", "DIFFAIL_DEPTH", "DIFFAIL_TIMESTEPS"]
 
 # GAIL: the DRAIL code's GAIL discriminator (rlf GailDiscrim: --discrim-num-unit 64, --discrim-depth 4 = an
 # injection layer + 4 tanh layers, i.e. 5 hidden tanh layers of 64), which the EDAIL fork ships unchanged.
@@ -36,6 +36,9 @@ DIFFAIL_HIDDEN, DIFFAIL_DEPTH, DIFFAIL_TIMESTEPS = 256, 3, 10
 SMILING_HIDDEN, SMILING_DEPTH, SMILING_TIMESTEPS = 256, 1, 5000  # the grid and expert steps: --score-*
 SMILING_LR, SMILING_BATCH, SMILING_CAPACITY = 5e-3, 1024, 200_000
 SMILING_STEPS_PER_FRAME = 98 / 1001  # learner-model gradient steps per environment step (1 epoch of 100k / 1,001)
+# DRAIL's reward on locomotion: its code's ``--reward-type airl-positive``, log-odds + 20 (NVlabs/DRAIL
+# configs/walker/*/drail.yaml; the EDAIL code's Hopper GAIL baselines use it too, configs/hopper/traj/gail.yaml)
+AIRL_POSITIVE_SHIFT = 20.0
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,9 @@ METHODS: dict[str, MethodSpec] = {
                         "EDAIL (ours in the paper): exploratory positives + asymmetric reward, Eq. 3-8."),
     "drail": MethodSpec("diffusion", False, "asymmetric", 0.0, "all", "adversarial",
                         "DRAIL baseline [23]: diffusion classifier (Eq. 6), log-odds reward (Eq. 2), b = 0."),
+    "drail-positive": MethodSpec("diffusion", False, "asymmetric", AIRL_POSITIVE_SHIFT, "all", "adversarial",
+                                 "DRAIL baseline [23] with its code's locomotion reward airl-positive: "
+                                 "log-odds + 20."),
     "diffail": MethodSpec("diffail", False, "gail", 0.0, "all", "adversarial",
                           "DiffAIL baseline [9]: unconditional diffusion D = exp(-L), T = 10, r = -log(1 - D)."),
     "gail": MethodSpec("mlp", False, "gail", 0.0, "all", "adversarial",
