@@ -118,7 +118,7 @@ def test_corrupt_and_missing_checkpoint(tmp_path: Path) -> None:
 def test_unknown_names_list_the_valid_ones() -> None:
     with pytest.raises(ValueError, match=r"unknown task 'pong'; valid tasks: fetchpush, fetchpush-v4, maze2d"):
         make_env("pong")
-    with pytest.raises(ValueError, match=r"method must be one of edail, drail, diffail, gail, bc"):
+    with pytest.raises(ValueError, match=r"method must be one of edail, drail, drail-positive, diffail, gail, bc"):
         Config.from_flat(method="sqil")
 
 
