@@ -196,7 +196,8 @@ def markdown(rows: list[dict], budgets: list[float], group_by: tuple[str, ...] =
         sub = [r for r in rows if r["metric"] == metric]
         if not sub:
             continue
-        head = key_header(group_by) + ["seeds", "final"] + [f"final, {final_episodes} episodes"] * (final_episodes is not None)
+        head = key_header(group_by) + ["seeds", "final"]
+        head += [f"final, {final_episodes} episodes"] * (final_episodes is not None)
         head += [f"@{fmt_frames(b)}" for b in budgets]
         lines += [f"### {title}: mean ± std over seeds", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

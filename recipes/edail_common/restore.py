@@ -104,7 +104,8 @@ class RestoredRun:
     @torch.no_grad()
     def agent_pairs(self, envs: int, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised (observation, action) of ``steps`` steps in ``envs`` envs (episodes restart as they end),
-        acted by the run's policy through its frozen normaliser."""
+        acted by the run's policy through its frozen normaliser. ``seed`` seeds the envs (``seed + k``); the
+        policy's actions come from torch's generator, so a caller seeds it first for reproducible pairs."""
         env, actor = frozen_policy_env(self.ckpt, envs, seed)
         try:
             obs_dim, act_dim = env.observation_spec[OBS].shape[-1], env.action_spec.shape[-1]
